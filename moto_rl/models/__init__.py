@@ -1,0 +1,1 @@
+"""Moto models: the Latent Motion Tokenizer and Moto-GPT."""

@@ -1,0 +1,59 @@
+import argparse
+from dataclasses import dataclass, field
+
+import pytest
+
+from moto_rl.config import add_config_arguments, config_from_args, find_preset, load_config
+
+
+@dataclass
+class Inner:
+    n_layer: int = 2
+    lr: float = 1e-3
+
+
+@dataclass
+class Outer:
+    name: str = "x"
+    steps: int = 10
+    model: Inner = field(default_factory=Inner)
+
+    def __post_init__(self):
+        if self.steps < 0:
+            raise ValueError(f"steps must be >= 0, got {self.steps}")
+
+
+def test_overrides_and_nesting():
+    cfg = load_config(Outer, overrides={"steps": 3, "model.n_layer": 7})
+    assert cfg.steps == 3 and cfg.model.n_layer == 7 and cfg.model.lr == 1e-3
+
+
+def test_unknown_key_named():
+    with pytest.raises(ValueError, match=r"unknown config key\(s\) \['model.depth'\]"):
+        load_config(Outer, overrides={"model.depth": 3})
+
+
+def test_type_errors_and_validation():
+    with pytest.raises(ValueError, match="'steps' must be int"):
+        load_config(Outer, overrides={"steps": "many"})
+    with pytest.raises(ValueError, match="steps must be >= 0"):
+        load_config(Outer, overrides={"steps": -1})
+
+
+def test_cli_flags(tmp_path):
+    preset = tmp_path / "p.yaml"
+    preset.write_text("steps: 5\nmodel:\n  lr: 0.5\n")
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, Outer)
+    args = parser.parse_args(["--config", str(preset), "--model.n_layer", "4", "--name", "run1"])
+    cfg = config_from_args(Outer, args)
+    assert (cfg.steps, cfg.model.lr, cfg.model.n_layer, cfg.name) == (5, 0.5, 4, "run1")
+
+
+def test_shipped_presets_load():
+    from moto_rl.envs.collect import CollectConfig
+
+    cfg = load_config(CollectConfig, "collect")
+    assert cfg.frame_step >= 1
+    with pytest.raises(ValueError, match="not found; available presets"):
+        find_preset("nope")
