@@ -1,0 +1,114 @@
+"""Quantizers for the motion tokens: a VQ codebook (official) and FSQ (collapse-free option)."""
+from __future__ import annotations
+
+import logging
+import math
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+logger = logging.getLogger(__name__)
+
+
+class QuantizerOutput(NamedTuple):
+    z_q: torch.Tensor  # (B, Q, e_dim) straight-through quantized vectors
+    ids: torch.Tensor  # (B, Q) long
+    loss: torch.Tensor  # () VQ loss (0 for FSQ)
+    distances: torch.Tensor | None  # (B, Q, n_e) squared distances (VQ only)
+
+
+class VectorQuantizer(nn.Module):
+    """Codebook of ``n_e`` x ``e_dim`` vectors, Euclidean argmin, straight-through gradients.
+
+    The distance is the expanded form ``|z|^2 + |e|^2 - 2 z.e`` (as the official legacy VQ does, not
+    ``cdist``). ``usage`` counts how often each code was picked in training since the last
+    :meth:`restart_dead_codes`.
+    """
+
+    def __init__(self, n_e: int, e_dim: int, beta: float, legacy_loss: bool = True) -> None:
+        super().__init__()
+        self.n_e, self.e_dim, self.beta, self.legacy_loss = n_e, e_dim, beta, legacy_loss
+        self.embedding = nn.Embedding(n_e, e_dim)
+        nn.init.uniform_(self.embedding.weight, -1.0 / n_e, 1.0 / n_e)
+        self.register_buffer("usage", torch.zeros(n_e))
+
+    def distances(self, z: torch.Tensor) -> torch.Tensor:  # (N, e_dim) -> (N, n_e)
+        e = self.embedding.weight
+        return z.pow(2).sum(dim=1, keepdim=True) + e.pow(2).sum(dim=1) - 2 * (z @ e.t())
+
+    def forward(self, z: torch.Tensor) -> QuantizerOutput:  # (B, Q, e_dim)
+        b, q, _ = z.shape
+        flat = z.reshape(-1, self.e_dim)  # (B*Q, e_dim)
+        d = self.distances(flat)  # (B*Q, n_e)
+        ids = d.argmin(dim=1)  # (B*Q,)
+        z_q = self.embedding(ids).view_as(z)
+        commit = torch.mean((z_q.detach() - z) ** 2)  # moves the encoder
+        codebook = torch.mean((z_q - z.detach()) ** 2)  # moves the codes
+        if self.legacy_loss:  # official: beta on the codebook term
+            loss = commit + self.beta * codebook
+        else:  # standard VQ-VAE weighting
+            loss = codebook + self.beta * commit
+        if self.training and torch.is_grad_enabled():
+            with torch.no_grad():
+                self.usage += torch.bincount(ids, minlength=self.n_e).to(self.usage.dtype)
+        z_q = z + (z_q - z).detach()  # straight-through
+        return QuantizerOutput(z_q, ids.view(b, q), loss, d.view(b, q, self.n_e))
+
+    def lookup(self, ids: torch.Tensor) -> torch.Tensor:  # (B, Q) -> (B, Q, e_dim)
+        return self.embedding(ids)
+
+    @torch.no_grad()
+    def restart_dead_codes(self, z: torch.Tensor, threshold: float,
+                           generator: torch.Generator | None = None) -> int:
+        """Replace codes used fewer than ``threshold`` times by random rows of ``z`` (B, Q, e_dim).
+
+        A little noise (1% of z's std) separates codes drawn from the same row. The counters are
+        reset afterwards. Returns how many codes were restarted.
+        """
+        dead = (self.usage < threshold).nonzero().flatten()
+        n = int(dead.numel())
+        if n:
+            flat = z.detach().reshape(-1, self.e_dim).to(self.embedding.weight.dtype)
+            device = generator.device if generator is not None else flat.device
+            pick = torch.randint(0, flat.shape[0], (n,), generator=generator, device=device)
+            noise = torch.randn(n, self.e_dim, generator=generator, device=device)
+            new = flat[pick.to(flat.device)] + 0.01 * flat.std() * noise.to(flat.device, flat.dtype)
+            weight = self.embedding.weight
+            weight[dead.to(weight.device)] = new.to(weight.device, weight.dtype)
+            logger.info("restarted %d dead codes of %d", n, self.n_e)
+        self.usage.zero_()
+        return n
+
+
+class FSQ(nn.Module):
+    """Finite scalar quantisation (Mentzer et al. 2023): ``e_dim -> len(levels)``, bound each
+    channel with tanh, round (straight-through), project back. ``prod(levels)`` codes; no codebook
+    to collapse and no auxiliary loss.
+    """
+
+    def __init__(self, levels: tuple[int, ...], e_dim: int, eps: float = 1e-3) -> None:
+        super().__init__()
+        self.n_e = math.prod(levels)
+        lv = torch.tensor(levels, dtype=torch.float32)
+        basis = torch.cumprod(torch.tensor((1,) + tuple(levels[:-1]), dtype=torch.float32), dim=0)
+        half_l = (lv - 1) * (1 + eps) / 2
+        offset = torch.where(lv % 2 == 0, 0.5, 0.0)
+        for name, value in (("levels", lv), ("basis", basis), ("half_l", half_l), ("offset", offset),
+                            ("shift", torch.atanh(offset / half_l)), ("half_width", torch.floor(lv / 2))):
+            self.register_buffer(name, value, persistent=False)
+        self.proj_in = nn.Linear(e_dim, len(levels))
+        self.proj_out = nn.Linear(len(levels), e_dim)
+
+    def forward(self, z: torch.Tensor) -> QuantizerOutput:  # (B, Q, e_dim)
+        h = self.proj_in(z)  # (B, Q, d)
+        bounded = torch.tanh(h + self.shift) * self.half_l - self.offset
+        rounded = bounded + (bounded.round() - bounded).detach()  # straight-through round
+        codes = rounded / self.half_width  # (B, Q, d) in [-1, 1]
+        ids = ((rounded.detach() + self.half_width) * self.basis).sum(dim=-1).round().long()  # (B, Q)
+        return QuantizerOutput(self.proj_out(codes), ids, z.new_zeros(()), None)
+
+    def lookup(self, ids: torch.Tensor) -> torch.Tensor:  # (B, Q) -> (B, Q, e_dim)
+        digits = torch.div(ids.unsqueeze(-1), self.basis.long(), rounding_mode="floor") % self.levels.long()
+        codes = (digits.to(self.half_width.dtype) - self.half_width) / self.half_width
+        return self.proj_out(codes.to(self.proj_out.weight.dtype))
