@@ -12,6 +12,10 @@ from moto_rl.config import add_config_arguments, config_from_args
 # name -> (module, config class, run function, help, positional fields)
 COMMANDS: dict[str, tuple[str, str, str, str, tuple[str, ...]]] = {
     "collect": ("moto_rl.envs.collect", "CollectConfig", "run", "record episodes of registered tasks", ()),
+    "pretrain-tokenizer": ("moto_rl.training.tokenizer_train", "TokenizerTrainConfig", "run",
+                           "train the Latent Motion Tokenizer on episode folders", ()),
+    "pretrain-gpt": ("moto_rl.training.gpt_train", "GPTTrainConfig", "run",
+                     "train Moto-GPT on episodes tokenised by a trained tokenizer", ()),
 }
 
 

@@ -257,7 +257,7 @@ def test_tiny_optimisation_lowers_loss():
 
 def test_fsq_ids_in_range_and_decodable():
     torch.manual_seed(0)
-    cfg = tiny_config(quantizer="fsq", fsq_levels=(8, 4, 4))
+    cfg = tiny_config(quantizer="fsq", fsq_levels=(8, 4, 4), dead_code_restart=False)
     model = LatentMotionTokenizer(cfg).train()
     a, b = random_frames(4, 32, 12), random_frames(4, 32, 13)
     out = model(a, b)
@@ -286,7 +286,7 @@ def test_dead_code_restart_changes_unused_codes():
     assert torch.equal(after[used], before[used])
     assert int(model.quantizer.usage.sum()) == 0
     with pytest.raises(ValueError, match="dead_code_restart"):
-        LatentMotionTokenizer(tiny_config()).restart_dead_codes(out.z)
+        LatentMotionTokenizer(tiny_config(dead_code_restart=False)).restart_dead_codes(out.z)
 
 
 # ---------------------------------------------------------------------------------- MAE encoder

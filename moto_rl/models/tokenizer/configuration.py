@@ -11,6 +11,7 @@ from typing import Any, Optional, Tuple
 from moto_rl.models.vision import PIXEL_STATS, VisionEncoderConfig
 
 QUANTIZERS = ("vq", "fsq")
+TARGET_INPUTS = ("frame", "difference")
 ACTIVATIONS = ("gelu",)  # exact (erf) GELU, as HF ViT "gelu"
 
 
@@ -34,6 +35,14 @@ class TokenizerConfig:
             Both have the same value; only the gradients differ.
         dead_code_restart: let :meth:`LatentMotionTokenizer.restart_dead_codes` re-seed codes used
             fewer than ``dead_code_threshold`` times since the last restart (VQ only).
+        decoder_residual: the decoder predicts ``frame_t+dt - frame_t`` and frame t is added back
+            (moto_rl's CPU default; the official decoder, ``False``, predicts the frame itself).
+            Copying frame t is then the starting point, so from the first step the only way to
+            lower the loss is through the motion tokens.
+        target_input: what the M-Former sees of frame t+dt: ``"frame"`` (official: its features)
+            or ``"difference"`` (moto_rl's CPU default: features of the normalised pixel difference
+            ``frame_t+dt - frame_t``, which is zero where nothing moved, so the motion queries read
+            motion from the first step instead of having to discover it).
         quantizer: ``"vq"`` (codebook ``n_e x e_dim``) or ``"fsq"`` (finite scalar quantisation
             with ``fsq_levels``, whose product must be ``n_e``; projections ``e_dim <-> len(levels)``).
     """
@@ -53,8 +62,8 @@ class TokenizerConfig:
     e_dim: int = 32
     beta: float = 0.25
     fsq_levels: Tuple[int, ...] = (8, 4, 4)
-    legacy_vq_loss: bool = True
-    dead_code_restart: bool = False
+    legacy_vq_loss: bool = False
+    dead_code_restart: bool = True
     dead_code_threshold: float = 1.0
     # decoder
     decoder_hidden_size: int = 128
@@ -62,8 +71,10 @@ class TokenizerConfig:
     decoder_num_heads: int = 4
     decoder_intermediate_size: int = 512
     decoder_patch_size: int = 8
+    decoder_residual: bool = True
+    target_input: str = "difference"
     # shared transformer details
-    legacy_token_type: bool = True
+    legacy_token_type: bool = False
     hidden_act: str = "gelu"
     layer_norm_eps: float = 1e-12
     qkv_bias: bool = True
@@ -102,6 +113,11 @@ class TokenizerConfig:
             raise ValueError(f"pixel_norm must be one of {sorted(PIXEL_STATS)}, got {self.pixel_norm!r}")
         if self.vision.norm != self.pixel_norm:
             raise ValueError(f"vision.norm {self.vision.norm!r} must equal pixel_norm {self.pixel_norm!r}")
+        if self.target_input not in TARGET_INPUTS:
+            raise ValueError(f"target_input must be one of {TARGET_INPUTS}, got {self.target_input!r}")
+        if self.target_input == "difference" and self.vision.kind == "precomputed":
+            raise ValueError("target_input 'difference' needs pixels; a 'precomputed' vision encoder "
+                             "only works with target_input 'frame'")
         if self.quantizer not in QUANTIZERS:
             raise ValueError(f"quantizer must be one of {QUANTIZERS}, got {self.quantizer!r}")
         if self.quantizer == "fsq":
@@ -159,7 +175,8 @@ class TokenizerConfig:
                     mformer_hidden_size=768, mformer_num_layers=4, mformer_num_heads=12,
                     mformer_intermediate_size=3072, n_e=128, e_dim=32, beta=0.25,
                     decoder_hidden_size=768, decoder_num_layers=12, decoder_num_heads=12,
-                    decoder_intermediate_size=3072, decoder_patch_size=16)
+                    decoder_intermediate_size=3072, decoder_patch_size=16, decoder_residual=False,
+                    target_input="frame", legacy_token_type=True, legacy_vq_loss=True, dead_code_restart=False)
         return cls._with_overrides(base, overrides)
 
     @classmethod

@@ -192,7 +192,7 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
         recon = None
         if cond_pixels is not None:
             self._check_pixels(cond_pixels)
-            recon = self.decoder(cond_pixels, motion)
+            recon = self.reconstruct(cond_pixels, motion)
         return FeatureOutput(hidden, z, q.distances, q.ids, q.z_q, q.loss, motion, recon)
 
     def forward(self, frames_t: Frames, frames_t_dt: Frames) -> TokenizerOutput:
@@ -202,22 +202,33 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
                              "forward_features(cond_feats, target_feats, cond_pixels) instead")
         cond_px = self.pixels(frames_t, "frames_t")
         target_px = self.pixels(frames_t_dt, "frames_t_dt")
-        if cond_px.shape[0] != target_px.shape[0]:
-            raise ValueError(f"batch sizes differ: frames_t {cond_px.shape[0]}, frames_t_dt {target_px.shape[0]}")
-        feats = self.vision(torch.cat([cond_px, target_px], dim=0))  # one encoder call, (2B, N, Dv)
-        cond_f, target_f = feats.chunk(2, dim=0)
+        cond_f, target_f = self._pair_features(cond_px, target_px)
         out = self.forward_features(cond_f, target_f, cond_px)
         assert out.recon is not None
         recon_loss = F.mse_loss(out.recon.float(), target_px.float())
         loss = self.config.recon_loss_w * recon_loss + self.config.commit_loss_w * out.vq_loss.float()
         return TokenizerOutput(out.recon, out.ids, out.z, out.z_q, out.vq_loss, recon_loss, loss)
 
+    def _pair_features(self, cond_px: torch.Tensor, target_px: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Vision features of frame t and of what the M-Former sees of frame t+dt (the frame or
+        its difference to frame t, see ``config.target_input``), in one encoder call."""
+        if cond_px.shape[0] != target_px.shape[0]:
+            raise ValueError(f"batch sizes differ: frames_t {cond_px.shape[0]}, frames_t_dt {target_px.shape[0]}")
+        second = target_px - cond_px if self.config.target_input == "difference" else target_px
+        feats = self.vision(torch.cat([cond_px, second], dim=0))  # (2B, N, Dv)
+        cond_f, target_f = feats.chunk(2, dim=0)
+        return cond_f, target_f
+
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
     def tokenize(self, frames_t: Frames, frames_t_dt: Frames) -> torch.Tensor:
         """Frame pairs -> motion token ids (B, Q) long. uint8 frames (or features if precomputed)."""
-        cond = self.encode_frames(frames_t, "frames_t")
-        target = self.encode_frames(frames_t_dt, "frames_t_dt")
+        if self.vision.takes_pixels:
+            cond, target = self._pair_features(self.pixels(frames_t, "frames_t"),
+                                               self.pixels(frames_t_dt, "frames_t_dt"))
+        else:
+            cond = self.encode_frames(frames_t, "frames_t")
+            target = self.encode_frames(frames_t_dt, "frames_t_dt")
         _, z = self.motion_features(cond, target)
         return self.quantizer(z).ids
 
@@ -226,7 +237,12 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
         """Normalised cond pixels (B, 3, S, S) + ids (B, Q) -> predicted target, normalised."""
         ids = self._check_ids(ids, cond_pixels.shape[0])
         motion = self.up(self.quantizer.lookup(ids))  # exact codebook rows, (B, Q, Dd)
-        return self.decoder(cond_pixels, motion)
+        return self.reconstruct(cond_pixels, motion)
+
+    def reconstruct(self, cond_pixels: torch.Tensor, motion: torch.Tensor) -> torch.Tensor:
+        """Decoder output as a frame: plus ``cond_pixels`` when ``decoder_residual``."""
+        out = self.decoder(cond_pixels, motion)
+        return out + cond_pixels if self.config.decoder_residual else out
 
     @torch.no_grad()
     def decode(self, frames_t: Frames, ids: torch.Tensor) -> torch.Tensor:

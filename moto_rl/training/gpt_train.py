@@ -1,0 +1,176 @@
+"""``moto-rl pretrain-gpt``: train Moto-GPT on tokenised episodes (the paper's Eq. 1).
+
+Episodes are tokenised once with the given tokenizer (every frame pair ``dt`` env steps apart);
+training clips start at any stored frame, take it as the condition ("first") frame, and predict
+the motion tokens of the next ``sequence_length`` steps. With probability
+``instruction_dropout`` a sample's instruction is replaced by the empty string, so the same model
+also gives the instruction-free likelihood that the ranker contrasts against. Held-out episodes
+give top-1/5/10 motion-token accuracy.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from moto_rl.data.dataset import frame_stride, load_episodes
+from moto_rl.data.format import Episode
+from moto_rl.models.gpt import MotoGPT, MotoGPTConfig
+from moto_rl.models.tokenizer import LatentMotionTokenizer
+from moto_rl.training.tokenizer_train import _names, select_tasks
+from moto_rl.training.trainer import OptimConfig, Trainer, TrainerConfig
+from moto_rl.utils.device import resolve_device
+from moto_rl.utils.io import atomic_write_text
+
+logger = logging.getLogger(__name__)
+NULL_INSTRUCTION = ""
+
+
+@dataclass
+class GPTTrainConfig:
+    data: str = field(default="data/episodes", metadata={"help": "episode folder (moto-rl collect)"})
+    tokenizer: str = field(default="", metadata={"help": "trained tokenizer folder (save_pretrained)"})
+    dt: int = field(default=8, metadata={"help": "env steps between frames; the tokenizer's dt"})
+    tasks: str = ""
+    exclude_tasks: str = ""
+    policies: str = ""
+    heldout_fraction: float = 0.1
+    instruction_dropout: float = field(default=0.1, metadata={"help": "share of samples trained without instruction"})
+    eval_clips: int = 512
+    init_from: str = ""
+    model: MotoGPTConfig = field(default_factory=lambda: MotoGPTConfig(act_pred=False))
+    train: TrainerConfig = field(default_factory=lambda: TrainerConfig(out="runs/gpt"))
+    optim: OptimConfig = field(default_factory=lambda: OptimConfig(lr=5e-4))
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.instruction_dropout < 1:
+            raise ValueError(f"instruction_dropout must be in [0, 1), got {self.instruction_dropout}")
+
+
+@torch.no_grad()
+def tokenize_episode(tokenizer: LatentMotionTokenizer, ep: Episode, dt: int, batch_size: int = 128) -> np.ndarray:
+    """Motion ids of every stored frame pair (i, i + dt/frame_step): (N - k, 8) int16."""
+    k = frame_stride(ep, dt)
+    n = len(ep.frames) - k
+    if n <= 0:
+        return np.zeros((0, tokenizer.config.num_queries), np.int16)
+    out = []
+    for s in range(0, n, batch_size):
+        e = min(s + batch_size, n)
+        out.append(tokenizer.tokenize(ep.frames[s:e], ep.frames[s + k:e + k]).cpu().numpy())
+    return np.concatenate(out).astype(np.int16)
+
+
+class TokenizedClips:
+    """Clips over pre-tokenised episodes: (first frame, instruction, ids (T, 8), mask (T,))."""
+
+    def __init__(self, episodes: list[Episode], ids: list[np.ndarray], dt: int, steps: int):
+        self.episodes, self.ids, self.dt, self.steps = episodes, ids, dt, steps
+        self.index = [(e, i) for e, a in enumerate(ids) for i in range(len(a))]
+        if not self.index:
+            raise ValueError("no clips: episodes are too short for this dt")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def get(self, idx: list[int]) -> dict:
+        frames, instr, ids, mask = [], [], [], []
+        for j in idx:
+            e, i = self.index[j]
+            ep, a = self.episodes[e], self.ids[e]
+            k = frame_stride(ep, self.dt)
+            rows = [i + s * k for s in range(self.steps)]
+            valid = [r < len(a) for r in rows]
+            ids.append(np.stack([a[r] if v else a[-1] for r, v in zip(rows, valid)]))
+            mask.append(np.asarray(valid, np.float32))
+            frames.append(ep.frames[i])
+            instr.append(ep.instruction)
+        return {"frames": torch.from_numpy(np.stack(frames)), "instructions": instr,
+                "ids": torch.from_numpy(np.stack(ids).astype(np.int64)),
+                "mask": torch.from_numpy(np.stack(mask))}
+
+
+def topk_accuracy(logits: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor, ks=(1, 5, 10)) -> dict[str, float]:
+    """``logits`` (B, T, 8, V), ``ids`` (B, T, 8), ``mask`` (B, T) -> masked top-k accuracies."""
+    top = logits.topk(max(ks), dim=-1).indices  # (B, T, 8, K)
+    hit = top == ids.unsqueeze(-1)
+    w = mask.unsqueeze(-1).expand_as(ids).to(logits.dtype)
+    return {f"top{k}": float((hit[..., :k].any(-1).to(w.dtype) * w).sum() / w.sum().clamp_min(1)) for k in ks}
+
+
+class GPTTask:
+    def __init__(self, cfg: GPTTrainConfig, train: TokenizedClips, held: TokenizedClips, device: torch.device):
+        self.cfg, self.train, self.held, self.device = cfg, train, held, device
+        g = torch.Generator().manual_seed(4321)
+        self.eval_index = torch.randperm(len(held), generator=g)[:cfg.eval_clips].tolist()
+
+    def _forward(self, model: MotoGPT, b: dict):
+        return model(first_frames=b["frames"].to(self.device), instructions=b["instructions"],
+                     latent_motion_ids=b["ids"].to(self.device), latent_mask=b["mask"].to(self.device))
+
+    def batch(self, step: int, generator: torch.Generator) -> dict:
+        idx = torch.randint(0, len(self.train), (self.cfg.train.batch_size,), generator=generator).tolist()
+        b = self.train.get(idx)
+        drop = torch.rand(len(idx), generator=generator) < self.cfg.instruction_dropout
+        b["instructions"] = [NULL_INSTRUCTION if d else s for d, s in zip(drop.tolist(), b["instructions"])]
+        return b
+
+    def loss(self, model: MotoGPT, b: dict):
+        out = self._forward(model, b)
+        return out.loss, {"motion_ce": out.loss_motion.item()}
+
+    def after_step(self, model, step: int) -> dict[str, float]:
+        return {}
+
+    @torch.no_grad()
+    def evaluate(self, model: MotoGPT) -> dict[str, float]:
+        sums, n, ce = {}, 0.0, 0.0
+        for s in range(0, len(self.eval_index), 64):
+            b = self.held.get(self.eval_index[s:s + 64])
+            out = self._forward(model, b)
+            w = float(b["mask"].sum())
+            for k, v in topk_accuracy(out.motion_logits, b["ids"].to(self.device), b["mask"].to(self.device)).items():
+                sums[k] = sums.get(k, 0.0) + v * w
+            ce += out.loss_motion.item() * w
+            n += w
+        return {**{k: v / n for k, v in sums.items()}, "motion_ce": ce / n}
+
+
+def tokenize_episodes(tokenizer: LatentMotionTokenizer, episodes: list[Episode], dt: int) -> list[np.ndarray]:
+    from tqdm import tqdm
+
+    return [tokenize_episode(tokenizer, ep, dt) for ep in tqdm(episodes, desc="tokenize", unit="ep",
+                                                               mininterval=10)]
+
+
+def run(cfg: GPTTrainConfig) -> dict:
+    if not cfg.tokenizer:
+        raise ValueError("--tokenizer DIR is required (a folder written by moto-rl pretrain-tokenizer)")
+    device = resolve_device(cfg.train.device)
+    if cfg.train.threads:
+        torch.set_num_threads(cfg.train.threads)
+    torch.manual_seed(cfg.train.seed)
+    tokenizer = LatentMotionTokenizer.from_pretrained(cfg.tokenizer, device=device)
+    tasks = select_tasks(cfg.data, cfg.tasks, cfg.exclude_tasks)
+    policies = _names(cfg.policies)
+    splits = {}
+    for split in ("train", "heldout"):
+        eps = load_episodes(cfg.data, split, cfg.heldout_fraction, tasks=tasks, policies=policies)
+        splits[split] = TokenizedClips(eps, tokenize_episodes(tokenizer, eps, cfg.dt), cfg.dt,
+                                       cfg.model.sequence_length)
+        logger.info("gpt %s: %d episodes, %d clips", split, len(eps), len(splits[split]))
+    del tokenizer
+    model = MotoGPT.from_pretrained(cfg.init_from) if cfg.init_from else MotoGPT(cfg.model)
+    model.to(device)
+    trainer = Trainer(model, GPTTask(cfg, splits["train"], splits["heldout"], device), cfg.train, cfg.optim,
+                      run_config=asdict(cfg))
+    report = trainer.fit()
+    final = Path(cfg.train.out) / "final"
+    model.save_pretrained(final)
+    atomic_write_text(final / "training.json", json.dumps({"dt": cfg.dt, "data": cfg.data,
+                                                           "exclude_tasks": cfg.exclude_tasks}, indent=2))
+    return report
