@@ -16,6 +16,8 @@ COMMANDS: dict[str, tuple[str, str, str, str, tuple[str, ...]]] = {
                            "train the Latent Motion Tokenizer on episode folders", ()),
     "pretrain-gpt": ("moto_rl.training.gpt_train", "GPTTrainConfig", "run",
                      "train Moto-GPT on episodes tokenised by a trained tokenizer", ()),
+    "pretrain": ("moto_rl.commands.pretrain", "PretrainConfig", "run",
+                 "collect, train the tokenizer and Moto-GPT, and package a prior (resumable)", ()),
 }
 
 

@@ -76,8 +76,10 @@ def weighted_recon_loss(recon: torch.Tensor, target: torch.Tensor, cond: torch.T
 
 class TokenizerTask:
     def __init__(self, cfg: TokenizerTrainConfig, train: FramePairDataset, heldout: FramePairDataset,
-                 device: torch.device):
+                 device: torch.device, model: LatentMotionTokenizer):
         self.cfg, self.train, self.heldout, self.device = cfg, train, heldout, device
+        self.model_ref = model
+        self._warm = False
         g = torch.Generator().manual_seed(1234)
         n = min(cfg.eval_pairs, len(heldout))
         self.eval_index = torch.randperm(len(heldout), generator=g)[:n].tolist()
@@ -87,12 +89,17 @@ class TokenizerTask:
         a, b = zip(*(ds[i] for i in idx))
         return torch.stack(a).to(self.device), torch.stack(b).to(self.device)
 
+    def in_warmup(self, model: LatentMotionTokenizer, step: int) -> bool:
+        return model.config.quantizer == "vq" and step < model.config.vq_warmup_steps
+
     def batch(self, step: int, generator: torch.Generator):
         idx = torch.randint(0, len(self.train), (self.cfg.train.batch_size,), generator=generator).tolist()
+        self._warm = self.in_warmup(self.model_ref, step)
         return self._stack(self.train, idx)
 
     def loss(self, model: LatentMotionTokenizer, batch):
         f_t, f_dt = batch
+        model.set_quantize(not self._warm)
         out = model(f_t, f_dt)
         cond, target = model.pixels(f_t), model.pixels(f_dt)
         recon = weighted_recon_loss(out.recon, target, cond, self.cfg.motion_weight, self.cfg.motion_threshold)
@@ -102,12 +109,34 @@ class TokenizerTask:
                       "vq": out.vq_loss.item(), "total": loss.item()}
 
     def after_step(self, model: LatentMotionTokenizer, step: int) -> dict[str, float]:
+        if self._warm and not self.in_warmup(model, step):  # warm-up just ended
+            self.kmeans_init(model, step)
+            return {"kmeans_init": 1.0}
+        if self.in_warmup(model, step):
+            return {}
         if model.config.dead_code_restart and step % self.cfg.restart_every == 0 and self._last_z is not None:
             return {"restarted_codes": float(model.restart_dead_codes(self._last_z))}
         return {}
 
     @torch.no_grad()
+    def kmeans_init(self, model: LatentMotionTokenizer, step: int, batches: int = 16) -> None:
+        """k-means codebook from the z of ``batches`` fresh training batches (deterministic in
+        ``step``, so a resumed run gets the same codebook)."""
+        gen = torch.Generator().manual_seed(10_007 + step)
+        zs = []
+        model.eval()
+        for _ in range(batches):
+            idx = torch.randint(0, len(self.train), (self.cfg.train.batch_size,), generator=gen).tolist()
+            f_t, f_dt = self._stack(self.train, idx)
+            cond, second = model._pair_features(model.pixels(f_t), model.pixels(f_dt))
+            zs.append(model.motion_features(cond, second)[1].reshape(-1, model.config.e_dim))
+        model.train()
+        model.init_codebook_kmeans(torch.cat(zs), generator=gen)
+        model.set_quantize(True)
+
+    @torch.no_grad()
     def evaluate(self, model: LatentMotionTokenizer) -> dict[str, float]:
+        model.set_quantize(True)  # evaluation always decodes from the codes
         return evaluate_tokenizer(model, self.heldout, self.eval_index, self.device)
 
 
@@ -173,7 +202,7 @@ def run(cfg: TokenizerTrainConfig) -> dict:
     else:
         model = LatentMotionTokenizer(cfg.model)
     model.to(device)
-    trainer = Trainer(model, TokenizerTask(cfg, train, held, device), cfg.train, cfg.optim,
+    trainer = Trainer(model, TokenizerTask(cfg, train, held, device, model), cfg.train, cfg.optim,
                       run_config=asdict(cfg))
     report = trainer.fit()
     final = Path(cfg.train.out) / "final"

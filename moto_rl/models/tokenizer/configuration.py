@@ -33,6 +33,13 @@ class TokenizerConfig:
         legacy_vq_loss: official weighting ``mse(sg(zq), z) + beta * mse(zq, sg(z))`` (beta on the
             codebook term); False is the standard ``mse(zq, sg(z)) + beta * mse(sg(zq), z)``.
             Both have the same value; only the gradients differ.
+        vq_warmup_steps: training steps during which the decoder reads the continuous ``z`` (no
+            quantisation); at the end the codebook is set by k-means on recent ``z``. Without it, at
+            CPU sizes all ``z`` start within 1e-3 of each other and of the codes, every pair maps to
+            one code and the decoder learns to ignore it (seen here). 0 = quantise from step 0.
+        z_norm: ``"batch"`` standardises each dim of the pre-quantisation ``z`` over the batch
+            (BatchNorm without affine; running statistics at eval) so ``z`` can never shrink to a
+            point (moto_rl's CPU default); ``"none"`` is the official behaviour.
         dead_code_restart: let :meth:`LatentMotionTokenizer.restart_dead_codes` re-seed codes used
             fewer than ``dead_code_threshold`` times since the last restart (VQ only).
         decoder_residual: the decoder predicts ``frame_t+dt - frame_t`` and frame t is added back
@@ -64,6 +71,8 @@ class TokenizerConfig:
     fsq_levels: Tuple[int, ...] = (8, 4, 4)
     legacy_vq_loss: bool = False
     dead_code_restart: bool = True
+    vq_warmup_steps: int = 500
+    z_norm: str = "batch"
     dead_code_threshold: float = 1.0
     # decoder
     decoder_hidden_size: int = 128
@@ -130,6 +139,10 @@ class TokenizerConfig:
             raise ValueError("dead_code_restart applies to quantizer 'vq' only (FSQ has no codebook)")
         if self.beta < 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if self.z_norm not in ("none", "batch"):
+            raise ValueError(f"z_norm must be 'none' or 'batch', got {self.z_norm!r}")
+        if self.vq_warmup_steps < 0:
+            raise ValueError(f"vq_warmup_steps must be >= 0, got {self.vq_warmup_steps}")
         if self.dead_code_threshold < 0:
             raise ValueError(f"dead_code_threshold must be >= 0, got {self.dead_code_threshold}")
         if self.hidden_act not in ACTIVATIONS:
@@ -176,7 +189,8 @@ class TokenizerConfig:
                     mformer_intermediate_size=3072, n_e=128, e_dim=32, beta=0.25,
                     decoder_hidden_size=768, decoder_num_layers=12, decoder_num_heads=12,
                     decoder_intermediate_size=3072, decoder_patch_size=16, decoder_residual=False,
-                    target_input="frame", legacy_token_type=True, legacy_vq_loss=True, dead_code_restart=False)
+                    target_input="frame", legacy_token_type=True, legacy_vq_loss=True, dead_code_restart=False,
+                    vq_warmup_steps=0, z_norm="none")
         return cls._with_overrides(base, overrides)
 
     @classmethod

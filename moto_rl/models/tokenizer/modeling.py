@@ -91,6 +91,7 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
         # the middle width of the down-resampler is the *decoder* width, as in the official code
         self.down = nn.Sequential(nn.Linear(c.mformer_hidden_size, c.decoder_hidden_size), nn.Tanh(),
                                   nn.Linear(c.decoder_hidden_size, c.e_dim))
+        self.z_norm = nn.BatchNorm1d(c.e_dim, affine=False) if c.z_norm == "batch" else None
         if c.quantizer == "vq":
             self.quantizer: VectorQuantizer | FSQ = VectorQuantizer(c.n_e, c.e_dim, c.beta, c.legacy_vq_loss)
         else:
@@ -178,6 +179,8 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
             raise ValueError(f"batch sizes differ: cond {cond_feats.shape[0]}, target {target_feats.shape[0]}")
         hidden = self.m_former(cond_feats, target_feats)  # (B, T, Dm)
         z = self.down(hidden[:, : self.num_queries])  # (B, Q, e_dim)
+        if self.z_norm is not None:
+            z = self.z_norm(z.reshape(-1, z.shape[-1])).view_as(z)
         return hidden, z
 
     def forward_features(self, cond_feats: torch.Tensor, target_feats: torch.Tensor,
@@ -256,6 +259,17 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
 
     def perplexity(self, ids: torch.Tensor) -> torch.Tensor:
         return codebook_perplexity(ids, self.config.n_e)
+
+    def set_quantize(self, enabled: bool) -> None:
+        """Quantise (the normal mode) or pass ``z`` through (VQ warm-up, VQ quantizer only)."""
+        if hasattr(self.quantizer, "bypass"):
+            self.quantizer.bypass = not enabled
+
+    def init_codebook_kmeans(self, z: torch.Tensor, generator: torch.Generator | None = None) -> None:
+        """k-means initialisation of the VQ codebook from encoder outputs ``z`` (N, ..., e_dim)."""
+        if not hasattr(self.quantizer, "init_kmeans"):
+            raise ValueError(f"k-means init applies to quantizer 'vq', not {self.config.quantizer!r}")
+        self.quantizer.init_kmeans(z, generator=generator)
 
     def restart_dead_codes(self, z_batch: torch.Tensor, generator: torch.Generator | None = None) -> int:
         """Re-seed codes used fewer than ``dead_code_threshold`` times since the last call from

@@ -32,6 +32,9 @@ class VectorQuantizer(nn.Module):
         self.embedding = nn.Embedding(n_e, e_dim)
         nn.init.uniform_(self.embedding.weight, -1.0 / n_e, 1.0 / n_e)
         self.register_buffer("usage", torch.zeros(n_e))
+        # While ``bypass`` is on (VQ warm-up), the decoder gets the continuous ``z``; the ids are
+        # still the nearest codes. Set by the trainer from the step, so it is never saved.
+        self.bypass = False
 
     def distances(self, z: torch.Tensor) -> torch.Tensor:  # (N, e_dim) -> (N, n_e)
         e = self.embedding.weight
@@ -49,6 +52,8 @@ class VectorQuantizer(nn.Module):
             loss = commit + self.beta * codebook
         else:  # standard VQ-VAE weighting
             loss = codebook + self.beta * commit
+        if self.bypass:
+            return QuantizerOutput(z, ids.view(b, q), z.new_zeros(()), d.view(b, q, self.n_e))
         if self.training and torch.is_grad_enabled():
             with torch.no_grad():
                 self.usage += torch.bincount(ids, minlength=self.n_e).to(self.usage.dtype)
@@ -57,6 +62,26 @@ class VectorQuantizer(nn.Module):
 
     def lookup(self, ids: torch.Tensor) -> torch.Tensor:  # (B, Q) -> (B, Q, e_dim)
         return self.embedding(ids)
+
+    @torch.no_grad()
+    def init_kmeans(self, z: torch.Tensor, iters: int = 20, generator: torch.Generator | None = None) -> None:
+        """Set the codebook to k-means centroids of ``z`` (N, e_dim) (k-means++-free: random init
+        from the samples, then Lloyd iterations; empty clusters take a random sample)."""
+        flat = z.detach().reshape(-1, self.e_dim).to(self.embedding.weight.dtype)
+        if flat.shape[0] < self.n_e:
+            raise ValueError(f"k-means init needs at least {self.n_e} vectors, got {flat.shape[0]}")
+        pick = torch.randperm(flat.shape[0], generator=generator)[: self.n_e]
+        c = flat[pick].clone()
+        for _ in range(iters):
+            assign = (flat.pow(2).sum(1, keepdim=True) + c.pow(2).sum(1) - 2 * flat @ c.t()).argmin(1)
+            sums = torch.zeros_like(c).index_add_(0, assign, flat)
+            counts = torch.bincount(assign, minlength=self.n_e).to(flat.dtype)
+            empty = counts == 0
+            c = torch.where(empty.unsqueeze(1), flat[torch.randint(0, flat.shape[0], (self.n_e,), generator=generator)],
+                            sums / counts.clamp_min(1).unsqueeze(1))
+        self.embedding.weight.copy_(c)
+        self.usage.zero_()
+        logger.info("codebook initialised by k-means on %d vectors", flat.shape[0])
 
     @torch.no_grad()
     def restart_dead_codes(self, z: torch.Tensor, threshold: float,

@@ -1,0 +1,30 @@
+# `moto-rl pretrain --config pretrain/metaworld`: the recipe of the shipped prior "moto-metaworld".
+# 50 Meta-World v3 tasks at 64 px (camera "corner"), 5 held out of all training (each has a sibling
+# task in training, so held-out scores test transfer to a new instruction on a familiar scene).
+suite: metaworld
+tasks: all
+heldout_tasks: button-press-wall,door-close,faucet-close,plate-slide-back-side,window-close
+policies: expert:25,noisy:10,random:5
+collect:
+  frame_step: 2
+  image_size: 64
+  max_steps: 200
+  stop_after_success: 16
+  noise: 0.6
+  repeat_prob: 0.3
+  progress: false
+tokenizer:
+  dt: 8
+  heldout_fraction: 0.1
+  motion_weight: 4.0
+  train: {steps: 4000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false}
+  optim: {lr: 0.001, warmup_steps: 200, weight_decay: 0.0001}
+gpt:
+  dt: 8
+  heldout_fraction: 0.1
+  instruction_dropout: 0.1
+  model: {act_pred: false, sequence_length: 8}
+  train: {steps: 4000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false}
+  optim: {lr: 0.0005, warmup_steps: 200, weight_decay: 0.0001}
+score: contrast
+contrast_weight: 1.0

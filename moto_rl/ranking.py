@@ -1,0 +1,132 @@
+"""Score and rank trajectories by how plausible Moto finds their motion for an instruction.
+
+A trajectory is a uint8 frame array (T, H, W, 3) recorded at the env's step rate (every env step)
+with the pixel env's default settings, or an :class:`~moto_rl.data.Episode`. Its key frames are
+taken every ``dt`` env steps; each consecutive pair becomes 8 motion tokens; Moto-GPT scores the
+tokens in windows of ``sequence_length`` pairs, each window conditioned on its own first frame.
+
+Scores (per-token log-probabilities averaged over all tokens of the trajectory):
+
+* ``"conditional"``: ``mean log p(tokens | first frame, instruction)``;
+* ``"unconditional"``: the same with the empty instruction (Moto-GPT is trained with instruction
+  dropout, so it knows both);
+* ``"contrast"``: ``conditional + w * (conditional - unconditional)`` with ``w`` the prior's
+  ``contrast_weight``: plausible motion that the instruction explains better than "any motion".
+
+Higher is more plausible. The default is the prior's ``score`` (see the README for why).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from moto_rl.data.format import Episode
+from moto_rl.prior import MotoPrior
+
+SCORES = ("conditional", "unconditional", "contrast")
+_PRIORS: dict[str, MotoPrior] = {}
+
+
+def get_prior(model: str | MotoPrior = "moto-metaworld") -> MotoPrior:
+    if isinstance(model, MotoPrior):
+        return model
+    if model not in _PRIORS:
+        _PRIORS[model] = MotoPrior.from_pretrained(model)
+    return _PRIORS[model]
+
+
+@dataclass
+class TrajectoryScore:
+    score: float
+    conditional: np.ndarray    # (S,) per frame pair: mean log-prob of its 8 tokens, with instruction
+    unconditional: np.ndarray  # (S,) the same without instruction
+    steps: np.ndarray          # (S,) env step of the second frame of each pair
+
+
+def key_frames(traj: np.ndarray | Episode, prior: MotoPrior) -> tuple[np.ndarray, np.ndarray]:
+    """Frames every ``dt`` env steps, and their env step indices."""
+    if isinstance(traj, Episode):
+        step = int(traj.meta.get("frame_step", 1))
+        if prior.dt % step:
+            raise ValueError(f"episode stored every {step} env steps cannot give this prior's dt={prior.dt}")
+        k = prior.dt // step
+        frames = prior.check_frames(traj.frames, "episode frames")
+        return frames[::k], traj.frame_index[::k].astype(np.int64)
+    frames = prior.check_frames(traj, "trajectory")
+    return frames[::prior.dt], np.arange(0, len(frames), prior.dt)
+
+
+@torch.no_grad()
+def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction: str | None = None,
+                       task: str | None = None, model: str | MotoPrior = "moto-metaworld",
+                       score: str | None = None, batch_size: int = 64) -> list[TrajectoryScore]:
+    prior = get_prior(model)
+    score = score or prior.info.score
+    if score not in SCORES:
+        raise ValueError(f"unknown score {score!r}; allowed: {list(SCORES)}")
+    if not len(trajectories):
+        raise ValueError("no trajectories to score")
+    instr = prior.instruction(task, instruction)
+    T = prior.steps
+    windows = []  # (trajectory index, first frame, ids (T, 8), mask (T,))
+    per_traj = []
+    for i, traj in enumerate(trajectories):
+        frames, steps = key_frames(traj, prior)
+        if len(frames) < 2:
+            raise ValueError(f"trajectory {i} has {len(frames)} key frame(s) at dt={prior.dt}: it needs at "
+                             f"least {prior.dt + 1} env-rate frames")
+        ids = prior.motion_ids(frames)  # (S, 8)
+        per_traj.append((len(ids), steps[1:]))
+        for w in range(0, len(ids), T):
+            chunk = ids[w:w + T]
+            n = len(chunk)
+            pad = torch.zeros((T, chunk.shape[1]), dtype=torch.long, device=chunk.device)
+            pad[:n] = chunk
+            mask = torch.zeros(T)
+            mask[:n] = 1
+            windows.append((i, frames[w], pad, mask))
+    cond_lp, uncond_lp = [], []
+    for s in range(0, len(windows), batch_size):
+        part = windows[s:s + batch_size]
+        first = np.stack([w[1] for w in part])
+        ids = torch.stack([w[2] for w in part])
+        mask = torch.stack([w[3] for w in part]).to(prior.device)
+        cond_lp.append(prior.token_log_probs(first, ids, [instr] * len(part), mask).mean(-1).cpu())
+        uncond_lp.append(prior.token_log_probs(first, ids, [""] * len(part), mask).mean(-1).cpu())
+    cond = torch.cat(cond_lp).numpy()      # (W, T)
+    uncond = torch.cat(uncond_lp).numpy()
+    results, wi = [], 0
+    for i, (n, steps) in enumerate(per_traj):
+        nw = -(-n // T)
+        c = cond[wi:wi + nw].reshape(-1)[:n]
+        u = uncond[wi:wi + nw].reshape(-1)[:n]
+        wi += nw
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(u))):
+            raise FloatingPointError(f"non-finite log-probability in trajectory {i}")
+        results.append(TrajectoryScore(_combine(c, u, score, prior.info.contrast_weight), c, u, steps))
+    return results
+
+
+def _combine(cond: np.ndarray, uncond: np.ndarray, score: str, w: float) -> float:
+    if score == "conditional":
+        return float(cond.mean())
+    if score == "unconditional":
+        return float(uncond.mean())
+    return float(cond.mean() + w * (cond.mean() - uncond.mean()))
+
+
+def rank(trajectories: Sequence[np.ndarray | Episode], instruction: str | None = None,
+         task: str | None = None, model: str | MotoPrior = "moto-metaworld",
+         score: str | None = None) -> np.ndarray:
+    """Scores (higher = more plausible for the instruction), one per trajectory, in input order.
+
+    ``np.argsort(-scores)`` sorts best first. The instruction comes from ``task`` when not given.
+
+    Example::
+
+        scores = moto_rl.rank([expert_frames, random_frames], task="drawer-open")
+    """
+    return np.array([r.score for r in score_trajectories(trajectories, instruction, task, model, score)])
