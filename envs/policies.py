@@ -5,6 +5,9 @@
   ``repeat_prob`` the previous action repeated: motion that looks purposeful but often fails.
 * ``random``: uniform actions.
 * ``noisy-random`` (dm_control): random actions smoothed by an AR(1) filter, so they move.
+* ``perturbed``: the expert aimed at the wrong place: it sees the object and goal positions shifted
+  by a random offset (``offset`` metres in x and y, drawn once per episode), so its motion is as
+  smooth and deliberate as the expert's but usually misses: the paper's "failed" class.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import numpy as np
 
 from moto_rl.envs.registry import TaskSpec
 
-POLICIES = ("expert", "noisy", "random", "noisy-random")
+POLICIES = ("expert", "noisy", "random", "noisy-random", "perturbed")
 DMC_POLICIES = ("random", "noisy-random")
 
 
@@ -90,6 +93,26 @@ class NoisyExpertPolicy(ExpertPolicy):
         return self.prev
 
 
+class PerturbedExpertPolicy(ExpertPolicy):
+    """The expert reading object (obs[4:7]) and goal (obs[36:39]) positions shifted in x-y."""
+
+    def __init__(self, spec: TaskSpec, offset: float = 0.12):
+        super().__init__(spec)
+        self.offset = offset
+        self.shift = np.zeros(3)
+
+    def reset(self, seed: int) -> None:
+        rng = np.random.default_rng([seed, 13])
+        angle = rng.uniform(0, 2 * np.pi)
+        self.shift = np.array([np.cos(angle), np.sin(angle), 0.0]) * self.offset
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        seen = state.astype(np.float64).copy()
+        seen[4:7] += self.shift
+        seen[36:39] += self.shift
+        return np.clip(self._policy.get_action(seen), -1, 1).astype(np.float32)
+
+
 def make_policy(name: str, spec: TaskSpec, action_low: np.ndarray, action_high: np.ndarray,
                 noise: float = 0.6, repeat_prob: float = 0.3) -> Policy:
     allowed = POLICIES if spec.suite == "metaworld" else DMC_POLICIES
@@ -100,6 +123,8 @@ def make_policy(name: str, spec: TaskSpec, action_low: np.ndarray, action_high: 
         return ExpertPolicy(spec)
     if name == "noisy":
         return NoisyExpertPolicy(spec, noise=noise, repeat_prob=repeat_prob)
+    if name == "perturbed":
+        return PerturbedExpertPolicy(spec)
     if name == "noisy-random":
         return SmoothRandomPolicy(action_low, action_high)
     return RandomPolicy(action_low, action_high)

@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str, str, str, tuple[str, ...]]] = {
                      "train Moto-GPT on episodes tokenised by a trained tokenizer", ()),
     "pretrain": ("moto_rl.commands.pretrain", "PretrainConfig", "run",
                  "collect, train the tokenizer and Moto-GPT, and package a prior (resumable)", ()),
+    "rank": ("moto_rl.commands.rank", "RankConfig", "run",
+             "score and sort recorded trajectories by Moto likelihood (table, JSON, plot)", ("dir",)),
 }
 
 

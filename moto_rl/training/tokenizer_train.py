@@ -136,14 +136,21 @@ class TokenizerTask:
 
     @torch.no_grad()
     def evaluate(self, model: LatentMotionTokenizer) -> dict[str, float]:
-        model.set_quantize(True)  # evaluation always decodes from the codes
-        return evaluate_tokenizer(model, self.heldout, self.eval_index, self.device)
+        model.set_quantize(True)  # evaluation decodes from the codes...
+        metrics = evaluate_tokenizer(model, self.heldout, self.eval_index, self.device)
+        if self._warm:  # ...and, during the VQ warm-up, also from the continuous z it trains on
+            cont = evaluate_tokenizer(model, self.heldout, self.eval_index, self.device, continuous=True)
+            metrics.update({f"warmup_{k}": cont[k] for k in ("recon_over_copy", "recon_over_shuffled")})
+            model.set_quantize(False)
+        return metrics
 
 
 @torch.no_grad()
 def evaluate_tokenizer(model: LatentMotionTokenizer, ds: FramePairDataset, index: list[int],
-                       device: torch.device, batch_size: int = 64) -> dict[str, float]:
-    """Held-out reconstruction vs the copy baseline and the shuffled-token control."""
+                       device: torch.device, batch_size: int = 64, continuous: bool = False) -> dict[str, float]:
+    """Held-out reconstruction vs the copy baseline and the shuffled-token control.
+
+    ``continuous=True`` decodes from the unquantised ``z`` (to follow the VQ warm-up)."""
     sums = {"recon": 0.0, "copy": 0.0, "shuffled": 0.0, "recon01": 0.0, "copy01": 0.0}
     ids_all = []
     n = 0
@@ -153,9 +160,14 @@ def evaluate_tokenizer(model: LatentMotionTokenizer, ds: FramePairDataset, index
         f_dt = torch.stack([ds[i][1] for i in idx]).to(device)
         cond, target = model.pixels(f_t), model.pixels(f_dt)
         ids = model.tokenize(f_t, f_dt)
-        recon = model.decode_pixels(cond, ids)
         perm = torch.roll(torch.arange(len(idx)), 1)
-        shuffled = model.decode_pixels(cond, ids[perm])
+        if continuous:
+            z = model.motion_features(*model._pair_features(cond, target))[1]
+            recon = model.reconstruct(cond, model.up(z))
+            shuffled = model.reconstruct(cond, model.up(z[perm]))
+        else:
+            recon = model.decode_pixels(cond, ids)
+            shuffled = model.decode_pixels(cond, ids[perm])
         b = len(idx)
         sums["recon"] += (recon - target).pow(2).mean().item() * b
         sums["copy"] += (cond - target).pow(2).mean().item() * b

@@ -85,3 +85,17 @@ def test_dmc_pipeline_smoke(tmp_path):
                        "policies": "random:2,noisy-random:1", "out": str(tmp_path)})
     prior_dir = P.run(cfg)
     assert json.loads((prior_dir / "prior.json").read_text())["suite"] == "dmc"
+
+
+def test_rank_cli_table_json_plot(smoke_prior, tmp_path, capsys):
+    from moto_rl.cli import main
+
+    out, prior_dir = smoke_prior
+    np.save(tmp_path / "frames.npy", np.repeat(load_episodes(out / "data", tasks=["reach"])[0].frames, 2, axis=0))
+    (tmp_path / "broken.npz").write_bytes(b"junk")
+    assert main(["rank", str(tmp_path), "--task", "reach", "--model", str(prior_dir)]) == 0
+    text = capsys.readouterr().out
+    assert "frames.npy" in text and "rank" in text
+    rows = json.loads((tmp_path / "scores.json").read_text())
+    assert [r["name"] for r in rows] == ["frames.npy"]  # the broken file is skipped with a warning
+    assert (tmp_path / "likelihood_curves.png").stat().st_size > 1000

@@ -1,0 +1,137 @@
+"""Does Moto's likelihood judge motion? Expert vs purposeful failure vs noisy failure vs random.
+
+Each group starts four policies from one initial state (a fresh seed, never used in training):
+
+* ``expert``    Meta-World's scripted policy (kept only if it succeeds);
+* ``failed``    the *purposeful failure*: the expert aimed at a perturbed target (object and goal
+                shifted 12 cm in a random x-y direction; kept only if it fails);
+* ``noisy``     the expert with Gaussian action noise sigma=1.0 and 30% repeats (kept if it fails);
+* ``random``    uniform random actions.
+
+All four run for the expert's episode length, recorded at the env's step rate with the pixel env's
+default settings, and are scored with ``moto_rl.ranking``. Prints pairwise accuracies and the
+triplet accuracy (expert > failed > random) for training and held-out tasks.
+
+    python benchmarks/ranking.py [--model moto-metaworld] [--groups 50] [--score contrast]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import moto_rl.envs as E
+from moto_rl.envs.policies import make_policy
+from moto_rl.ranking import SCORES, get_prior, score_trajectories
+
+CLASSES = ("expert", "failed", "noisy", "random")
+
+
+def rollout(env, policy, env_seed: int, policy_seed: int, steps: int | None, max_steps: int = 200,
+            stop_after: int = 16):
+    """Frames at the env step rate from ``reset(seed=env_seed)``; ``steps=None`` runs the expert's
+    way (until ``stop_after`` steps after success, at most ``max_steps``)."""
+    policy.reset(policy_seed)
+    obs, _ = env.reset(seed=env_seed)
+    frames, success, first = [obs["pixels"]], False, None
+    for t in range(steps or max_steps):
+        obs, _, term, trunc, info = env.step(policy(obs["state"]))
+        frames.append(obs["pixels"])
+        success |= bool(info["success"])
+        if success and first is None:
+            first = t
+        if steps is None and first is not None and t - first >= stop_after:
+            break
+        if term or trunc:
+            break
+    return np.stack(frames), success
+
+
+def make_group(env, spec, seed: int):
+    """The four classes from one start state, or None when the expert fails or no failure is found."""
+    lo, hi = env.action_space.low, env.action_space.high
+    expert, ok = rollout(env, make_policy("expert", spec, lo, hi), seed, seed, None)
+    if not ok:
+        return None
+    n = len(expert) - 1
+    group = {"expert": expert}
+    others = (("failed", make_policy("perturbed", spec, lo, hi), True),
+              ("noisy", make_policy("noisy", spec, lo, hi, noise=1.0), True),
+              ("random", make_policy("random", spec, lo, hi), False))
+    for name, policy, must_fail in others:
+        for attempt in range(4):  # a new perturbation / noise draw, same start state
+            frames, success = rollout(env, policy, seed, seed + 7919 * (attempt + 1), n)
+            if not (must_fail and success):
+                group[name] = frames
+                break
+        else:
+            return None
+    return group
+
+
+def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report):
+    acc = {s: {"expert_over_random": [], "expert_over_failed": [], "expert_over_noisy": [],
+               "failed_over_random": [], "triplet": []} for s in scores_to_report}
+    made = 0
+    for task in tasks:
+        spec = E.get_task(task)
+        env = E.make(task, image_size=prior.info.image_size, camera=prior.info.camera)
+        seed, got = seed0, 0
+        while got < groups_per_task and seed < seed0 + groups_per_task * 4:
+            g = make_group(env, spec, seed)
+            seed += 1
+            if g is None:
+                continue
+            got += 1
+            for s in scores_to_report:
+                r = score_trajectories([g[c] for c in CLASSES], task=task, model=prior, score=s)
+                v = dict(zip(CLASSES, (x.score for x in r)))
+                a = acc[s]
+                a["expert_over_random"].append(v["expert"] > v["random"])
+                a["expert_over_failed"].append(v["expert"] > v["failed"])
+                a["expert_over_noisy"].append(v["expert"] > v["noisy"])
+                a["failed_over_random"].append(v["failed"] > v["random"])
+                a["triplet"].append(v["expert"] > v["failed"] > v["random"])
+        env.close()
+        made += got
+        print(f"  {task}: {got} groups", flush=True)
+    return {s: {k: float(np.mean(v)) for k, v in a.items()} for s, a in acc.items()}, made
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default="moto-metaworld")
+    ap.add_argument("--train-tasks", default="drawer-open,reach,button-press,door-open,window-open,"
+                                             "push,faucet-open,handle-pull,lever-pull,plate-slide")
+    ap.add_argument("--groups", type=int, default=50, help="groups per split (spread over its tasks)")
+    ap.add_argument("--score", default="", help="score to report in RESULT lines (default: the prior's)")
+    ap.add_argument("--seed", type=int, default=100_000)
+    args = ap.parse_args()
+    prior = get_prior(args.model)
+    headline = args.score or prior.info.score
+    train_tasks = [t for t in args.train_tasks.split(",") if t not in prior.info.heldout_tasks]
+    held = prior.info.heldout_tasks
+    t0 = time.time()
+    res = {}
+    for split, tasks in (("train", train_tasks), ("heldout", held)):
+        per_task = -(-args.groups // len(tasks))
+        print(f"{split}: {tasks}")
+        res[split], n = evaluate(prior, tasks, per_task, args.seed, SCORES)
+        print(f"{split}: {n} groups")
+        for s in SCORES:
+            print(f"  score={s:13s} " + "  ".join(f"{k}={v:.2f}" for k, v in res[split][s].items()))
+    print(f"minutes {(time.time() - t0) / 60:.1f}; headline score: {headline}")
+    r, h = res["train"][headline], res["heldout"][headline]
+    print(f"RESULT expert_over_random_train {r['expert_over_random']:.3f}")
+    print(f"RESULT expert_over_failed_train {r['expert_over_failed']:.3f}")
+    print(f"RESULT expert_over_noisy_train {r['expert_over_noisy']:.3f}")
+    print(f"RESULT failed_over_random_train {r['failed_over_random']:.3f}")
+    print(f"RESULT triplet_acc_train {r['triplet']:.3f}")
+    print(f"RESULT expert_over_random_heldout {h['expert_over_random']:.3f}")
+    print(f"RESULT expert_over_failed_heldout {h['expert_over_failed']:.3f}")
+    print(f"RESULT triplet_acc_heldout {h['triplet']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
