@@ -7,7 +7,8 @@ from moto_rl.envs.gl import select_gl_backend
 select_gl_backend()
 
 from moto_rl.envs.factory import make, make_vec, to_torchrl  # noqa: E402
+from moto_rl.envs.reward import MotoReward, MotoRewardVector  # noqa: E402
 from moto_rl.envs.registry import TASKS, TaskSpec, get_task, instruction_for, list_tasks, resolve_tasks  # noqa: E402
 
-__all__ = ["make", "make_vec", "to_torchrl", "TASKS", "TaskSpec", "get_task", "instruction_for", "list_tasks",
+__all__ = ["make", "make_vec", "to_torchrl", "MotoReward", "MotoRewardVector", "TASKS", "TaskSpec", "get_task", "instruction_for", "list_tasks",
            "resolve_tasks", "select_gl_backend"]

@@ -246,7 +246,7 @@ def test_tiny_optimisation_lowers_loss():
     a, b = random_frames(8, 32, 10), random_frames(8, 32, 11)
     opt = torch.optim.AdamW(model.param_groups(1e-4), lr=2e-3)
     losses = []
-    for _ in range(12):
+    for _ in range(30):
         out = model(a, b)
         opt.zero_grad()
         out.loss.backward()

@@ -40,6 +40,16 @@ class TokenizerConfig:
         z_norm: ``"batch"`` standardises each dim of the pre-quantisation ``z`` over the batch
             (BatchNorm without affine; running statistics at eval) so ``z`` can never shrink to a
             point (moto_rl's CPU default); ``"none"`` is the official behaviour.
+        unit_init_motion_path: initialise the layers that carry motion (down-resampler,
+            up-resampler, decoder query pooling) with unit gain (std 1/sqrt(fan_in)) instead of
+            0.02. With three 0.02-std layers in a row the motion reaches the decoder at ~3% of the
+            patch embeddings' scale, the decoder learns to ignore it and the tokens collapse (seen
+            here); unit gain lets the motion in at the same scale from the first step.
+        query_init: ``"learned"`` (official: the 8 queries are free parameters) or ``"readout"``
+            (CPU default: each query also gets a linear read-out of the whole target grid, first
+            projected to ``readout_dim`` per token). At init the M-Former's attention is uniform
+            and averages the target tokens, which keeps *how much* moved but loses *where*: the
+            read-out keeps location, as PCA of the frame difference does.
         dead_code_restart: let :meth:`LatentMotionTokenizer.restart_dead_codes` re-seed codes used
             fewer than ``dead_code_threshold`` times since the last restart (VQ only).
         decoder_residual: the decoder predicts ``frame_t+dt - frame_t`` and frame t is added back
@@ -73,6 +83,9 @@ class TokenizerConfig:
     dead_code_restart: bool = True
     vq_warmup_steps: int = 500
     z_norm: str = "batch"
+    unit_init_motion_path: bool = True
+    query_init: str = "readout"
+    readout_dim: int = 16
     dead_code_threshold: float = 1.0
     # decoder
     decoder_hidden_size: int = 128
@@ -139,6 +152,10 @@ class TokenizerConfig:
             raise ValueError("dead_code_restart applies to quantizer 'vq' only (FSQ has no codebook)")
         if self.beta < 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if self.query_init not in ("learned", "readout"):
+            raise ValueError(f"query_init must be 'learned' or 'readout', got {self.query_init!r}")
+        if self.readout_dim < 1:
+            raise ValueError(f"readout_dim must be >= 1, got {self.readout_dim}")
         if self.z_norm not in ("none", "batch"):
             raise ValueError(f"z_norm must be 'none' or 'batch', got {self.z_norm!r}")
         if self.vq_warmup_steps < 0:
@@ -190,7 +207,7 @@ class TokenizerConfig:
                     decoder_hidden_size=768, decoder_num_layers=12, decoder_num_heads=12,
                     decoder_intermediate_size=3072, decoder_patch_size=16, decoder_residual=False,
                     target_input="frame", legacy_token_type=True, legacy_vq_loss=True, dead_code_restart=False,
-                    vq_warmup_steps=0, z_norm="none")
+                    vq_warmup_steps=0, z_norm="none", unit_init_motion_path=False, query_init="learned")
         return cls._with_overrides(base, overrides)
 
     @classmethod

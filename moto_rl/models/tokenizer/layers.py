@@ -94,11 +94,24 @@ class MFormer(nn.Module):
         # non-legacy token types: queries and cond frame 0, sep and target frame 1
         types = torch.cat([torch.zeros(q + n, dtype=torch.long), torch.ones(1 + n, dtype=torch.long)])
         self.register_buffer("token_types", types, persistent=False)
+        # Optional (moto_rl's CPU default): seed each query with a linear read-out of the whole
+        # target grid, so the queries carry *where* things moved from step 0 (attention that starts
+        # uniform averages location away).
+        self.query_readout = None
+        if getattr(cfg, "query_init", "learned") == "readout":
+            r = cfg.readout_dim
+            self.readout_proj = nn.Linear(d, r)
+            self.query_readout = nn.Linear(n * r, q * d)
 
     def forward(self, cond: torch.Tensor, target: torch.Tensor) -> torch.Tensor:  # (B, N, Dv) x2
         b = cond.shape[0]
-        x = torch.cat([self.queries.expand(b, -1, -1), self.in_proj(cond),
-                       self.sep_token.expand(b, -1, -1), self.in_proj(target)], dim=1)  # (B, T, C)
+        target_t = self.in_proj(target)  # (B, N, C)
+        queries = self.queries.expand(b, -1, -1)
+        if self.query_readout is not None:
+            flat = self.readout_proj(target_t).reshape(b, -1)  # (B, N * r)
+            queries = queries + self.query_readout(flat).view(b, self.num_queries, -1)  # (B, Q, C)
+        x = torch.cat([queries, self.in_proj(cond),
+                       self.sep_token.expand(b, -1, -1), target_t], dim=1)  # (B, T, C)
         x = x + self.pos_emb
         if self.legacy_token_type:
             x = x + self.token_type_emb[0]  # official quirk: type 0 for every token

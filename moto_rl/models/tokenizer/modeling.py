@@ -116,6 +116,15 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
         for p in (self.m_former.queries, self.m_former.sep_token, self.m_former.pos_emb,
                   self.m_former.token_type_emb, self.decoder.pos_emb):
             nn.init.trunc_normal_(p, std=0.02)
+        if self.config.unit_init_motion_path:
+            readout = [self.m_former.readout_proj, self.m_former.query_readout] if self.m_former.query_readout else []
+            for module in (*self.down, *self.up, *readout):
+                if isinstance(module, nn.Linear):
+                    nn.init.normal_(module.weight, std=module.in_features ** -0.5)
+            # zero-init where the motion enters the decoder: random motion vectors would otherwise
+            # hurt the reconstruction at first, and the quickest fix the optimiser finds is to make
+            # z constant; from zero the decoder learns to use the (varied) z instead
+            nn.init.zeros_(self.decoder.query_pool.weight)
 
     @classmethod
     def _skip_prefixes(cls) -> tuple[str, ...]:
