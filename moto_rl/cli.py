@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str, str, str, tuple[str, ...]]] = {
                  "collect, train the tokenizer and Moto-GPT, and package a prior (resumable)", ()),
     "rank": ("moto_rl.commands.rank", "RankConfig", "run",
              "score and sort recorded trajectories by Moto likelihood (table, JSON, plot)", ("dir",)),
+    "imagine": ("moto_rl.commands.imagine", "ImagineConfig", "run",
+                "generate motion tokens with Moto-GPT and decode them into a GIF", ()),
 }
 
 

@@ -78,10 +78,13 @@ class MotionScorer:
         for i, x in enumerate(ids):
             pad[i, :len(x)] = x
             mask[i, :len(x)] = 1
-        cond = self._reduce(self.prior.token_log_probs(context_frames, pad, instructions, mask), mask, lengths)
         if self.score_kind == "conditional":
-            return cond
-        uncond = self._reduce(self.prior.token_log_probs(context_frames, pad, [""] * b, mask), mask, lengths)
+            return self._reduce(self.prior.token_log_probs(context_frames, pad, instructions, mask), mask, lengths)
+        # one forward pass over [with instruction; without]
+        both = self.prior.token_log_probs(np.concatenate([context_frames, context_frames]), pad.repeat(2, 1, 1),
+                                          list(instructions) + [""] * b, mask.repeat(2, 1))
+        cond = self._reduce(both[:b], mask, lengths)
+        uncond = self._reduce(both[b:], mask, lengths)
         w = self.prior.info.contrast_weight
         return cond + w * (cond - uncond)
 

@@ -17,8 +17,9 @@ tokenizer:
   dt: 8
   heldout_fraction: 0.1
   motion_weight: 4.0
-  train: {steps: 4000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false}
-  optim: {lr: 0.001, warmup_steps: 200, weight_decay: 0.0001}
+  model: {vq_warmup_steps: 1000}
+  train: {steps: 4500, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false, max_minutes: 55}
+  optim: {lr: 0.0003, warmup_steps: 300, weight_decay: 0.0001}
 gpt:
   dt: 8
   heldout_fraction: 0.1

@@ -105,7 +105,9 @@ def run(cfg: PretrainConfig) -> Path:
         t.data, t.tasks, t.exclude_tasks = str(data), ",".join(train_tasks), ",".join(heldout)
         t.train.out = str(tok_dir)
         t.train.resume = True
-        tokenizer_train.run(t)
+        if not tokenizer_train.run(t)["finished"]:
+            logger.info("tokenizer stopped early (max_minutes); rerun the same command to continue")
+            return out
         _mark(tok_dir, {"steps": t.train.steps})
     if last == 1:
         return out
@@ -116,7 +118,9 @@ def run(cfg: PretrainConfig) -> Path:
         g.tokenizer, g.dt = str(tok_dir / "final"), cfg.tokenizer.dt
         g.train.out = str(gpt_dir)
         g.train.resume = True
-        gpt_train.run(g)
+        if not gpt_train.run(g)["finished"]:
+            logger.info("Moto-GPT stopped early (max_minutes); rerun the same command to continue")
+            return out
         _mark(gpt_dir, {"steps": g.train.steps})
     if last == 2:
         return out

@@ -74,7 +74,10 @@ def test_pixel_round_trip():
 
 def test_straight_through_gradient_reaches_encoder():
     torch.manual_seed(0)
-    model = LatentMotionTokenizer(tiny_config(commit_loss_w=0.0)).train()
+    # unit_init_motion_path=False: the CPU default zero-initialises where motion enters the
+    # decoder, which (by design) sends no gradient upstream on the very first step
+    model = LatentMotionTokenizer(tiny_config(commit_loss_w=0.0, unit_init_motion_path=False,
+                                              vq_warmup_steps=0)).train()
     out = model(random_frames(2, 32, 4), random_frames(2, 32, 5))
     out.loss.backward()  # recon loss only: the encoder learns through the straight-through path
     for name in ("vision.conv.stem.weight", "m_former.queries", "m_former.in_proj.weight", "down.2.weight"):
@@ -257,7 +260,7 @@ def test_tiny_optimisation_lowers_loss():
 
 def test_fsq_ids_in_range_and_decodable():
     torch.manual_seed(0)
-    cfg = tiny_config(quantizer="fsq", fsq_levels=(8, 4, 4), dead_code_restart=False)
+    cfg = tiny_config(quantizer="fsq", fsq_levels=(8, 4, 4), dead_code_restart=False, unit_init_motion_path=False)
     model = LatentMotionTokenizer(cfg).train()
     a, b = random_frames(4, 32, 12), random_frames(4, 32, 13)
     out = model(a, b)

@@ -50,6 +50,9 @@ class TokenizerConfig:
             projected to ``readout_dim`` per token). At init the M-Former's attention is uniform
             and averages the target tokens, which keeps *how much* moved but loses *where*: the
             read-out keeps location, as PCA of the frame difference does.
+        motion_injection: ``"pooled"`` (official: one vector from the 8 tokens, added to every
+            decoder patch) or ``"spatial"`` (CPU default: also a per-patch map, ``spatial_dim`` wide,
+            linear in the tokens, so a code can paint a change at a place, as PCA components do).
         dead_code_restart: let :meth:`LatentMotionTokenizer.restart_dead_codes` re-seed codes used
             fewer than ``dead_code_threshold`` times since the last restart (VQ only).
         decoder_residual: the decoder predicts ``frame_t+dt - frame_t`` and frame t is added back
@@ -85,6 +88,8 @@ class TokenizerConfig:
     z_norm: str = "batch"
     unit_init_motion_path: bool = True
     query_init: str = "readout"
+    motion_injection: str = "spatial"
+    spatial_dim: int = 16
     readout_dim: int = 16
     dead_code_threshold: float = 1.0
     # decoder
@@ -152,6 +157,8 @@ class TokenizerConfig:
             raise ValueError("dead_code_restart applies to quantizer 'vq' only (FSQ has no codebook)")
         if self.beta < 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if self.motion_injection not in ("pooled", "spatial"):
+            raise ValueError(f"motion_injection must be 'pooled' or 'spatial', got {self.motion_injection!r}")
         if self.query_init not in ("learned", "readout"):
             raise ValueError(f"query_init must be 'learned' or 'readout', got {self.query_init!r}")
         if self.readout_dim < 1:
@@ -207,7 +214,8 @@ class TokenizerConfig:
                     decoder_hidden_size=768, decoder_num_layers=12, decoder_num_heads=12,
                     decoder_intermediate_size=3072, decoder_patch_size=16, decoder_residual=False,
                     target_input="frame", legacy_token_type=True, legacy_vq_loss=True, dead_code_restart=False,
-                    vq_warmup_steps=0, z_norm="none", unit_init_motion_path=False, query_init="learned")
+                    vq_warmup_steps=0, z_norm="none", unit_init_motion_path=False, query_init="learned",
+                    motion_injection="pooled")
         return cls._with_overrides(base, overrides)
 
     @classmethod

@@ -143,12 +143,24 @@ class MotionDecoder(nn.Module):
         self.ln_f = nn.LayerNorm(d, eps=cfg.layer_norm_eps)
         self.head = nn.Conv2d(d, p * p * 3, kernel_size=1)
         self.shuffle = nn.PixelShuffle(p)
+        # Optional (CPU default): a per-patch motion map, so the tokens can say *where* the frame
+        # changes through a path that is linear at init (the official pooled vector is the same
+        # for every patch and must be decoded through attention first).
+        self.spatial = None
+        if getattr(cfg, "motion_injection", "pooled") == "spatial":
+            r = cfg.spatial_dim
+            self.spatial = nn.Linear(q * d, cfg.decoder_num_patches * r)
+            self.spatial_proj = nn.Linear(r, d)
+            self.spatial_dim = r
 
     def forward(self, cond_pixels: torch.Tensor, motion: torch.Tensor) -> torch.Tensor:
         # cond_pixels (B, 3, S, S) normalised; motion (B, Q, D) up-projected motion tokens
         b = cond_pixels.shape[0]
         x = self.patch_embed(cond_pixels).flatten(2).transpose(1, 2)  # (B, P, D) row-major
-        x = x + self.query_pool(motion.reshape(b, 1, -1))  # query-major flatten (B, 1, Q*D) -> (B, 1, D)
+        flat = motion.reshape(b, 1, -1)  # query-major flatten (B, 1, Q*D)
+        x = x + self.query_pool(flat)  # (B, 1, D) added to every patch
+        if self.spatial is not None:
+            x = x + self.spatial_proj(self.spatial(flat).view(b, -1, self.spatial_dim))  # (B, P, D)
         x = self.dropout(x + self.pos_emb)
         for block in self.blocks:
             x = block(x)

@@ -125,6 +125,9 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
             # hurt the reconstruction at first, and the quickest fix the optimiser finds is to make
             # z constant; from zero the decoder learns to use the (varied) z instead
             nn.init.zeros_(self.decoder.query_pool.weight)
+            if self.decoder.spatial is not None:
+                nn.init.normal_(self.decoder.spatial.weight, std=self.decoder.spatial.in_features ** -0.5)
+                nn.init.zeros_(self.decoder.spatial_proj.weight)
 
     @classmethod
     def _skip_prefixes(cls) -> tuple[str, ...]:

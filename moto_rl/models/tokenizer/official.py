@@ -171,7 +171,7 @@ def config_from_official(cfg: dict, mae_path: str | None = None) -> TokenizerCon
         decoder_hidden_size=int(dec["hidden_size"]), decoder_num_layers=int(dec["num_hidden_layers"]),
         decoder_num_heads=int(dec["num_attention_heads"]), decoder_intermediate_size=int(dec["intermediate_size"]),
         decoder_patch_size=patch, legacy_token_type=bool(mf_node.get("legacy", True)),
-        decoder_residual=False, target_input="frame", dead_code_restart=False, vq_warmup_steps=0, z_norm="none", unit_init_motion_path=False, query_init="learned",
+        decoder_residual=False, target_input="frame", dead_code_restart=False, vq_warmup_steps=0, z_norm="none", unit_init_motion_path=False, query_init="learned", motion_injection="pooled",
         hidden_act=str(_same(mf, dec, "hidden_act", "gelu")),
         layer_norm_eps=float(_same(mf, dec, "layer_norm_eps", 1e-12)),
         qkv_bias=bool(_same(mf, dec, "qkv_bias", True)),
