@@ -18,7 +18,7 @@ Higher is more plausible. The default is the prior's ``score`` (see the README f
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch

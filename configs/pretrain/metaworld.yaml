@@ -25,7 +25,7 @@ gpt:
   heldout_fraction: 0.1
   instruction_dropout: 0.1
   model: {act_pred: false, sequence_length: 8}
-  train: {steps: 4000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false}
+  train: {steps: 3000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false, max_minutes: 40}
   optim: {lr: 0.0005, warmup_steps: 200, weight_decay: 0.0001}
 score: contrast
 contrast_weight: 1.0

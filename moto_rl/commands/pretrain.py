@@ -78,6 +78,18 @@ def _mark(stage_dir: Path, info: dict) -> None:
     atomic_write_text(stage_dir / "DONE", json.dumps(info, indent=2, default=str))
 
 
+def _train_stage(name: str, stage_dir: Path, cfg, train_fn) -> bool:
+    """Run (or resume) one training stage into ``stage_dir``; True once it has reached its steps."""
+    if _done(stage_dir):
+        return True
+    cfg.train.out, cfg.train.resume = str(stage_dir), True
+    if not train_fn(cfg)["finished"]:
+        logger.info("%s stopped early (max_minutes); rerun the same command to continue", name)
+        return False
+    _mark(stage_dir, {"steps": cfg.train.steps})
+    return True
+
+
 def run(cfg: PretrainConfig) -> Path:
     out = Path(cfg.out)
     data = Path(cfg.data or out / "data")
@@ -99,29 +111,18 @@ def run(cfg: PretrainConfig) -> Path:
         return out
 
     # 2. tokenizer, 3. gpt: trained on the training tasks only
-    tok_dir = out / "tokenizer"
-    if not _done(tok_dir):
-        t = cfg.tokenizer
-        t.data, t.tasks, t.exclude_tasks = str(data), ",".join(train_tasks), ",".join(heldout)
-        t.train.out = str(tok_dir)
-        t.train.resume = True
-        if not tokenizer_train.run(t)["finished"]:
-            logger.info("tokenizer stopped early (max_minutes); rerun the same command to continue")
-            return out
-        _mark(tok_dir, {"steps": t.train.steps})
+    tok_dir, gpt_dir = out / "tokenizer", out / "gpt"
+    t = cfg.tokenizer
+    t.data, t.tasks, t.exclude_tasks = str(data), ",".join(train_tasks), ",".join(heldout)
+    if not _train_stage("tokenizer", tok_dir, t, tokenizer_train.run):
+        return out
     if last == 1:
         return out
-    gpt_dir = out / "gpt"
-    if not _done(gpt_dir):
-        g = cfg.gpt
-        g.data, g.tasks, g.exclude_tasks = str(data), ",".join(train_tasks), ",".join(heldout)
-        g.tokenizer, g.dt = str(tok_dir / "final"), cfg.tokenizer.dt
-        g.train.out = str(gpt_dir)
-        g.train.resume = True
-        if not gpt_train.run(g)["finished"]:
-            logger.info("Moto-GPT stopped early (max_minutes); rerun the same command to continue")
-            return out
-        _mark(gpt_dir, {"steps": g.train.steps})
+    g = cfg.gpt
+    g.data, g.tasks, g.exclude_tasks = str(data), ",".join(train_tasks), ",".join(heldout)
+    g.tokenizer, g.dt = str(tok_dir / "final"), cfg.tokenizer.dt
+    if not _train_stage("Moto-GPT", gpt_dir, g, gpt_train.run):
+        return out
     if last == 2:
         return out
 

@@ -119,3 +119,22 @@ def load_state_dict_strict(model: nn.Module, state: dict[str, torch.Tensor], sou
     if problems:
         raise ValueError(f"checkpoint {source} does not match its config: " + " | ".join(problems))
     model.load_state_dict(state, strict=False)
+
+
+def read_official_folder(directory: str | os.PathLike) -> tuple[dict[str, Any], dict[str, torch.Tensor], Path]:
+    """An official Moto folder -> (parsed ``config.yaml``, state dict, weights path).
+
+    The weights are read with ``torch.load(weights_only=True)``: tensors only, nothing unpickled.
+    """
+    import yaml
+
+    directory = Path(directory)
+    cfg_path, w_path = directory / "config.yaml", directory / "pytorch_model.bin"
+    for p in (cfg_path, w_path):
+        if not p.is_file():
+            raise FileNotFoundError(f"{p} not found: an official Moto checkpoint folder holds "
+                                    f"config.yaml and pytorch_model.bin")
+    raw = yaml.safe_load(cfg_path.read_text())
+    if not isinstance(raw, dict):
+        raise ValueError(f"{cfg_path} is not a yaml mapping")
+    return raw, torch.load(w_path, map_location="cpu", weights_only=True), w_path

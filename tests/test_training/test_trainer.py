@@ -97,7 +97,6 @@ def test_frame_size_mismatch_is_clear(dataset, tmp_path):
 def test_gpt_training_reports_topk(dataset, tmp_path):
     tokenizer_train.run(tok_cfg(dataset, tmp_path / "tok", steps=2))
     from moto_rl.models.gpt import MotoGPTConfig
-    from moto_rl.models.text_encoder import TextEncoderConfig
     from moto_rl.models.vision import VisionEncoderConfig
 
     model = MotoGPTConfig(n_layer=1, n_head=2, n_embd=32, sequence_length=3, act_pred=False,

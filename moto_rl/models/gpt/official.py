@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -173,19 +172,10 @@ def load_official(cls: type["MotoGPT"], directory: str | os.PathLike, text: Text
                   vision: VisionEncoderConfig | None = None, device: str | torch.device = "cpu",
                   **overrides: Any) -> "MotoGPT":
     """Build a MotoGPT from an official folder; encoders are ``"precomputed"`` unless given."""
-    import yaml
+    from moto_rl.models.pretrained import read_official_folder
 
-    directory = Path(directory)
-    cfg_path, w_path = directory / "config.yaml", directory / "pytorch_model.bin"
-    for p in (cfg_path, w_path):
-        if not p.is_file():
-            raise FileNotFoundError(f"{p} not found: an official Moto-GPT folder holds config.yaml "
-                                    f"and pytorch_model.bin")
-    raw = yaml.safe_load(cfg_path.read_text())
-    if not isinstance(raw, dict):
-        raise ValueError(f"{cfg_path} is not a yaml mapping")
+    raw, state, w_path = read_official_folder(directory)
     config = config_from_official(raw, text=text, vision=vision, **overrides)
-    state = torch.load(w_path, map_location="cpu", weights_only=True)
     _check_buffers(state, config)
     n_tokens = config.num_patches + 1 + config.sequence_length * (config.motion_slots + config.action_slots)
     n_pos = state[f"{GPT_PREFIX}h.0.attn.bias"].shape[-1]

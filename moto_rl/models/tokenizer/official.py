@@ -11,12 +11,10 @@ import logging
 import math
 import os
 import re
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
 from moto_rl.models.pretrained import load_state_dict_strict
 from moto_rl.models.tokenizer.configuration import TokenizerConfig
@@ -188,15 +186,11 @@ def load_official(directory: str | os.PathLike, mae_path: str | None = None,
     """Official folder -> :class:`LatentMotionTokenizer` in eval mode."""
     from moto_rl.models.tokenizer.modeling import LatentMotionTokenizer
 
-    directory = Path(directory)
-    cfg_path, w_path = directory / "config.yaml", directory / "pytorch_model.bin"
-    for p in (cfg_path, w_path):
-        if not p.is_file():
-            raise FileNotFoundError(f"{p} not found: an official Moto checkpoint folder holds "
-                                    f"config.yaml and pytorch_model.bin")
-    config = config_from_official(yaml.safe_load(cfg_path.read_text()), mae_path=mae_path)
+    from moto_rl.models.pretrained import read_official_folder
+
+    raw, state, w_path = read_official_folder(directory)
+    config = config_from_official(raw, mae_path=mae_path)
     model = LatentMotionTokenizer(config)
-    state = torch.load(w_path, map_location="cpu", weights_only=True)
     load_official_state_dict(model, state, source=str(w_path))
     return model.to(device).eval()
 
