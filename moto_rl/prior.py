@@ -105,10 +105,11 @@ class MotoPrior(nn.Module):
         return self.info.instructions[key]
 
     # ------------------------------------------------------------------ I/O
-    def save_pretrained(self, directory: str | os.PathLike) -> Path:
+    def save_pretrained(self, directory: str | os.PathLike, dtype: torch.dtype | None = None) -> Path:
+        """``dtype=torch.float16`` halves the files (the shipped prior is stored that way)."""
         directory = Path(directory)
-        self.tokenizer.save_pretrained(directory / "tokenizer")
-        self.gpt.save_pretrained(directory / "gpt")
+        self.tokenizer.save_pretrained(directory / "tokenizer", dtype=dtype)
+        self.gpt.save_pretrained(directory / "gpt", dtype=dtype)
         self.info.checksums = {f"{sub}/model.safetensors": sha256(directory / sub / "model.safetensors")
                                for sub in ("tokenizer", "gpt")}
         atomic_write_text(directory / PRIOR_FILE, json.dumps(asdict(self.info), indent=2, sort_keys=True))

@@ -59,11 +59,14 @@ class PretrainedMixin:
     config_class: ClassVar[type]
     config: Any
 
-    def save_pretrained(self, directory: str | os.PathLike) -> Path:
+    def save_pretrained(self, directory: str | os.PathLike, dtype: torch.dtype | None = None) -> Path:
+        """``dtype`` (e.g. ``torch.float16``) stores floating tensors at that precision; loading
+        casts them back to the model's dtype."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         assert isinstance(self, nn.Module)
-        state = {k: v for k, v in self.state_dict().items() if not k.startswith(self._skip_prefixes())}
+        state = {k: (v.to(dtype) if dtype is not None and v.is_floating_point() else v)
+                 for k, v in self.state_dict().items() if not k.startswith(self._skip_prefixes())}
         atomic_save_safetensors(state, directory / WEIGHTS_NAME,
                                 metadata={"format": "pt", "model": type(self).__name__})
         atomic_write_text(directory / CONFIG_NAME,
