@@ -220,7 +220,7 @@ class TokenizerConfig:
 
     @classmethod
     def cpu(cls, **overrides: Any) -> "TokenizerConfig":
-        """CPU default for 64 x 64 frames (the dataclass defaults): about 2.1 M parameters,
+        """CPU default for 64 x 64 frames (the dataclass defaults): about 4.2 M parameters,
         roughly 15-20 ms per frame pair for forward + backward at batch 32 on one CPU thread.
 
         * vision: ``"conv"`` encoder, patch 8 -> 64 patches + 1 pooled token, 128-d, 2 blocks (0.28 M);
