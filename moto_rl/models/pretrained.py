@@ -74,6 +74,13 @@ class PretrainedMixin:
                                      indent=2, sort_keys=True))
         return directory
 
+    def param_groups(self, weight_decay: float) -> list[dict[str, Any]]:
+        """AdamW groups: decay on trainable tensors with ndim >= 2, none on biases / norms."""
+        assert isinstance(self, nn.Module)
+        params = [p for p in self.parameters() if p.requires_grad]
+        return [{"params": [p for p in params if p.ndim >= 2], "weight_decay": weight_decay},
+                {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0}]
+
     @classmethod
     def _skip_prefixes(cls) -> tuple[str, ...]:
         """State-dict prefixes not saved (frozen encoders that are rebuilt from their own source)."""

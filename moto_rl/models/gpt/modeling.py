@@ -155,12 +155,6 @@ class MotoGPT(nn.Module, PretrainedMixin):
     def num_parameters(self, trainable_only: bool = True) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
 
-    def param_groups(self, weight_decay: float) -> list[dict[str, Any]]:
-        """AdamW groups: decay on trainable tensors with ndim >= 2, none on biases/LayerNorms."""
-        params = [p for p in self.parameters() if p.requires_grad]
-        return [{"params": [p for p in params if p.ndim >= 2], "weight_decay": weight_decay},
-                {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0}]
-
     # ------------------------------------------------------------------ inputs
     def encode_condition(self, first_frames: Frames | None = None, instructions: list[str] | None = None,
                          *, vision_features: torch.Tensor | None = None,

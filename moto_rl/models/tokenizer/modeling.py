@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -156,15 +156,6 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
     @property
     def codebook_size(self) -> int:
         return self.config.n_e
-
-    def param_groups(self, weight_decay: float) -> list[dict[str, Any]]:
-        """AdamW groups: decay on trainable tensors with ndim >= 2, none on biases / norms."""
-        decay, no_decay = [], []
-        for p in self.parameters():
-            if p.requires_grad:
-                (decay if p.ndim >= 2 else no_decay).append(p)
-        return [{"params": decay, "weight_decay": weight_decay},
-                {"params": no_decay, "weight_decay": 0.0}]
 
     # ------------------------------------------------------------------ inputs
     def pixels(self, frames: Frames, name: str = "frames") -> torch.Tensor:
