@@ -22,6 +22,10 @@ COMMANDS: dict[str, tuple[str, str, str, str, tuple[str, ...]]] = {
              "score and sort recorded trajectories by Moto likelihood (table, JSON, plot)", ("dir",)),
     "imagine": ("moto_rl.commands.imagine", "ImagineConfig", "run",
                 "generate motion tokens with Moto-GPT and decode them into a GIF", ()),
+    "finetune-policy": ("moto_rl.commands.finetune_policy", "FinetuneConfig", "run",
+                        "co-fine-tune the prior into a policy on expert demos, then evaluate it", ()),
+    "eval": ("moto_rl.commands.eval_policy", "EvalConfig", "run",
+             "success rate, episode length and a GIF of a policy on a task", ()),
 }
 
 

@@ -293,7 +293,7 @@ class MotoGPT(nn.Module, PretrainedMixin):
                 actions: torch.Tensor | None = None, action_mask: torch.Tensor | None = None,
                 mask_action_to_motion: torch.Tensor | None = None,
                 mask_probability: float | None = None,
-                generator: torch.Generator | None = None) -> MotoGPTOutput:
+                generator: torch.Generator | None = None, steps: int | None = None) -> MotoGPTOutput:
         """Teacher-forced pass over motion ids (B, T, 8) with the action queries.
 
         ``latent_mask`` (B, T) (default ones) hides whole timesteps of motion tokens and weights
@@ -302,7 +302,8 @@ class MotoGPT(nn.Module, PretrainedMixin):
         per (sample, timestep) with ``mask_probability`` (default: the config's
         ``mask_latent_motion_probability``) on every call, as the official code does; use 0.0 or
         1.0 for deterministic inference. The official ``attention_mask`` (B, T) argument is not
-        taken: with both heads on it has no effect in the official model either.
+        taken: with both heads on it has no effect in the official model either. ``steps`` sets T
+        for a model without motion tokens when no ``actions`` are given (default: sequence_length).
         """
         cfg = self.config
         vis_f, lang_f, lang_m = self.encode_condition(first_frames, instructions, vision_features=vision_features,
@@ -315,7 +316,12 @@ class MotoGPT(nn.Module, PretrainedMixin):
             steps = ids.shape[1]
         else:
             ids = None
-            steps = actions.shape[1] if actions is not None else cfg.sequence_length
+            if actions is not None:
+                steps = actions.shape[1]
+            elif steps is None:
+                steps = cfg.sequence_length
+            if not 1 <= steps <= cfg.sequence_length:
+                raise ValueError(f"steps must be in [1, sequence_length = {cfg.sequence_length}], got {steps}")
         latent_mask = self._check_mask(latent_mask, (b, steps), "latent_mask", torch.float32)
         if mask_action_to_motion is None:
             p = cfg.mask_latent_motion_probability if mask_probability is None else mask_probability
@@ -351,6 +357,41 @@ class MotoGPT(nn.Module, PretrainedMixin):
         return MotoGPTOutput(motion_logits=logits, arm_action_preds=arm, gripper_action_preds=grip,
                              loss=loss, loss_motion=loss_motion, loss_arm=loss_arm, loss_gripper=loss_grip,
                              last_hidden_state=h, inputs_embeds=x, attention_mask=vis)
+
+    def predict_actions(self, first_frames: Frames | None = None, instructions: list[str] | None = None,
+                        latent_motion_ids: torch.Tensor | None = None, *, steps: int = 1,
+                        vision_features: torch.Tensor | None = None,
+                        lang_features: torch.Tensor | None = None,
+                        lang_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Action-head read-out -> (arm (B, steps, chunk, A-1), gripper (B, steps, chunk, 1)).
+
+        With ``latent_motion_ids`` (B, steps, 8) the action queries read them (generate-then-act);
+        without, they are masked from the motion tokens (direct read-out, the official inference
+        with ``mask_latent_motion_probability = 1``), so placeholder ids are used and never seen.
+        """
+        cfg = self.config
+        if not cfg.act_pred:
+            raise ValueError("this Moto-GPT has no action head (act_pred=False); co-fine-tune it first "
+                             "(moto-rl finetune-policy)")
+        vis_f, lang_f, lang_m = self.encode_condition(first_frames, instructions, vision_features=vision_features,
+                                                      lang_features=lang_features, lang_mask=lang_mask)
+        b = vis_f.shape[0]
+        read = latent_motion_ids is not None
+        ids = None
+        if cfg.latent_motion_pred:
+            ids = self.check_ids(latent_motion_ids, b) if read else \
+                torch.zeros(b, steps, cfg.per_latent_motion_len, dtype=torch.long, device=self.device)
+            steps = ids.shape[1]
+        elif read:
+            raise ValueError("this Moto-GPT has no motion tokens (latent_motion_pred=False): "
+                             "pass no latent_motion_ids")
+        if not 1 <= steps <= cfg.sequence_length:
+            raise ValueError(f"steps must be in [1, sequence_length = {cfg.sequence_length}], got {steps}")
+        mask = torch.full((b, steps), not read, dtype=torch.bool, device=self.device)
+        latent = torch.ones(b, steps, device=self.device)
+        x, vis, layout = self._sequence(vis_f, lang_f, lang_m, ids, steps, latent, mask, include_actions=True)
+        _, arm, grip = self._heads(self.run_transformer(x, vis), layout)
+        return arm, grip
 
     def _check_mask(self, mask: torch.Tensor | None, shape: tuple[int, ...], name: str,
                     dtype: torch.dtype) -> torch.Tensor:

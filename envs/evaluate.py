@@ -1,0 +1,79 @@
+"""Run a chunked-action policy in a task and measure it: success rate, episode length, frames.
+
+The policy is anything with ``act_chunk(frames (1, H, W, 3) uint8, [instruction]) -> (1, chunk, A)``
+(a :class:`moto_rl.policy.MotoPolicy`, for instance). ``execute_steps`` actions of each chunk are
+run before the policy looks again. An episode ends at its first success (its length is the number
+of env steps taken to succeed) or after ``max_steps`` (length ``max_steps``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from moto_rl.envs.factory import make
+from moto_rl.envs.registry import get_task
+
+
+@dataclass
+class EvalResult:
+    task: str
+    successes: list[bool] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    returns: list[float] = field(default_factory=list)
+    videos: list[np.ndarray] = field(default_factory=list)  # (T, H, W, 3) of the recorded episodes
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.successes)) if self.successes else 0.0
+
+    @property
+    def mean_length(self) -> float:
+        return float(np.mean(self.lengths)) if self.lengths else 0.0
+
+    def summary(self) -> dict:
+        return {"task": self.task, "episodes": len(self.successes), "success_rate": self.success_rate,
+                "mean_length": self.mean_length, "mean_return": float(np.mean(self.returns)) if self.returns else 0.0,
+                "successes": self.successes, "lengths": self.lengths}
+
+
+def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_steps: int = 200,
+                    execute_steps: int | None = None, mode: str | None = None, record: int = 0,
+                    instruction: str | None = None, progress: bool = False) -> EvalResult:
+    """Run ``episodes`` episodes from seeds ``seed, seed + 1, ...``; keep frames of the first ``record``."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    spec = get_task(task)
+    cfg = policy.config
+    k = execute_steps or cfg.execute_steps
+    if not 1 <= k <= cfg.chunk_size:
+        raise ValueError(f"execute_steps must be in [1, {cfg.chunk_size}], got {k}")
+    text = instruction or cfg.tasks.get(spec.name) or spec.instruction
+    env = make(task, image_size=cfg.image_size, camera=cfg.camera, max_episode_steps=max_steps)
+    result = EvalResult(task=spec.name)
+    try:
+        for e in tqdm(range(episodes), desc=f"eval {spec.name}", disable=not progress, unit="ep"):
+            obs, _ = env.reset(seed=seed + e)
+            frames = [obs["pixels"]] if e < record else None
+            total, success, t, done = 0.0, False, 0, False
+            while not done:
+                chunk = policy.act_chunk(obs["pixels"][None], [text], mode)[0].cpu().numpy()
+                for a in chunk[:k]:
+                    obs, reward, terminated, truncated, info = env.step(a)
+                    t += 1
+                    total += reward
+                    if frames is not None:
+                        frames.append(obs["pixels"])
+                    success = bool(info.get("success", False))
+                    done = success or terminated or truncated
+                    if done:
+                        break
+            result.successes.append(success)
+            result.lengths.append(t)
+            result.returns.append(total)
+            if frames is not None:
+                result.videos.append(np.stack(frames))
+    finally:
+        env.close()
+    return result

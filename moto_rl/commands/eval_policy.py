@@ -1,0 +1,56 @@
+"""``moto-rl eval --task drawer-open --policy DIR --episodes 50``: success rate, length, GIF."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from moto_rl.commands.imagine import write_gif
+from moto_rl.utils.io import atomic_write_text
+
+
+@dataclass
+class EvalConfig:
+    task: str = field(default="drawer-open", metadata={"help": "task to evaluate on"})
+    policy: str = field(default="runs/policy", metadata={"help": "policy folder (moto-rl finetune-policy OUT or OUT/final)"})
+    episodes: int = 50
+    seed: int = field(default=1000, metadata={"help": "env seed of the first episode"})
+    max_steps: int = 200
+    mode: str = field(default="", metadata={"help": "readout | generate; empty = the policy's own"})
+    execute_steps: int = field(default=0, metadata={"help": "actions per chunk executed; 0 = the policy's own"})
+    gif_episodes: int = field(default=3, metadata={"help": "episodes written to the GIF"})
+    out: str = field(default="", metadata={"help": "folder for eval_<task>.json/.gif; empty = the policy folder"})
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.mode not in ("", "readout", "generate"):
+            raise ValueError(f"unknown mode {self.mode!r}; allowed: ['readout', 'generate']")
+        if self.gif_episodes < 0:
+            raise ValueError(f"gif_episodes must be >= 0, got {self.gif_episodes}")
+
+
+def save_eval(result, out: Path, scale: int = 3) -> dict:
+    """Print and write ``eval_<task>.json`` (+ ``.gif`` of the recorded episodes) under ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary = result.summary()
+    atomic_write_text(out / f"eval_{result.task}.json", json.dumps(summary, indent=2))
+    if result.videos:
+        write_gif(out / f"eval_{result.task}.gif", np.concatenate(result.videos), scale, fps=20)
+    print(f"{result.task}: success rate {result.success_rate:.2f} over {len(result.successes)} episodes, "
+          f"mean episode length {result.mean_length:.1f} steps -> {out / f'eval_{result.task}.json'}")
+    return summary
+
+
+def run(cfg: EvalConfig) -> dict:
+    from moto_rl.envs.evaluate import evaluate_policy
+    from moto_rl.policy import MotoPolicy
+
+    policy = MotoPolicy.from_pretrained(cfg.policy).eval()
+    res = evaluate_policy(policy, cfg.task, cfg.episodes, seed=cfg.seed, max_steps=cfg.max_steps,
+                          execute_steps=cfg.execute_steps or None, mode=cfg.mode or None,
+                          record=cfg.gif_episodes, progress=True)
+    out = Path(cfg.out) if cfg.out else Path(cfg.policy)
+    return save_eval(res, out)
