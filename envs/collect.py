@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from moto_rl.data.format import Episode, episode_path, is_valid_episode, write_episode
+from moto_rl.data.format import Episode, episode_path, is_valid_episode, iter_episode_paths, read_meta, write_episode
 from moto_rl.envs.factory import make
 from moto_rl.envs.policies import POLICIES, make_policy
 from moto_rl.envs.registry import TaskSpec, resolve_tasks
@@ -135,3 +135,23 @@ def run(cfg: CollectConfig) -> dict[str, int]:
             env.close()
     logger.info("collect: %s into %s", counts, Path(cfg.out))
     return counts
+
+
+def _successful(data: str, task: str, policy: str) -> int:
+    try:
+        return sum(bool(read_meta(p).get("success")) for p in iter_episode_paths(data, [task], [policy]))
+    except FileNotFoundError:
+        return 0
+
+
+def ensure_demos(data: str, task: str, policy: str, needed: int, image_size: int, camera: str,
+                 frame_step: int, max_steps: int) -> None:
+    """Record ``policy`` episodes of ``task`` into ``data`` until ``needed`` of them succeeded."""
+    episodes = needed
+    while _successful(data, task, policy) < needed:
+        if episodes > 4 * needed + 10:
+            raise RuntimeError(f"the {policy} policy of {task} succeeded in only "
+                               f"{_successful(data, task, policy)} of {episodes} episodes; need {needed}")
+        run(CollectConfig(task=task, episodes=episodes, policy=policy, out=data, image_size=image_size,
+                          camera=camera, frame_step=frame_step, max_steps=max_steps, progress=True))
+        episodes += needed - _successful(data, task, policy) + 1

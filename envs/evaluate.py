@@ -40,8 +40,12 @@ class EvalResult:
 
 def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_steps: int = 200,
                     execute_steps: int | None = None, mode: str | None = None, record: int = 0,
-                    instruction: str | None = None, progress: bool = False) -> EvalResult:
-    """Run ``episodes`` episodes from seeds ``seed, seed + 1, ...``; keep frames of the first ``record``."""
+                    instruction: str | None = None, progress: bool = False,
+                    obs_key: str = "pixels") -> EvalResult:
+    """Run ``episodes`` episodes from seeds ``seed, seed + 1, ...``; keep frames of the first ``record``.
+
+    ``obs_key="state"`` feeds the policy the simulator state instead of the frames (baselines).
+    """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     spec = get_task(task)
@@ -58,7 +62,7 @@ def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_step
             frames = [obs["pixels"]] if e < record else None
             total, success, t, done = 0.0, False, 0, False
             while not done:
-                chunk = policy.act_chunk(obs["pixels"][None], [text], mode)[0].cpu().numpy()
+                chunk = np.asarray(policy.act_chunk(obs[obs_key][None], [text], mode))[0]
                 for a in chunk[:k]:
                     obs, reward, terminated, truncated, info = env.step(a)
                     t += 1

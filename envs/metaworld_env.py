@@ -120,6 +120,11 @@ class MetaWorldEnv(gym.Env):
         if not self._render_ready:
             self._prepare_renderer()
         try:
+            # Another env's close() (or render) may have left a different GL context current; this
+            # env's frames would then come back black. Make ours current first.
+            viewer = getattr(getattr(self._mw, "mujoco_renderer", None), "viewer", None)
+            if viewer is not None:
+                viewer.make_context_current()
             img = self._mw.render()
         except Exception as exc:  # GL failures come from several libraries
             raise render_error(exc) from exc

@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str, str, str, tuple[str, ...]]] = {
                         "co-fine-tune the prior into a policy on expert demos, then evaluate it", ()),
     "eval": ("moto_rl.commands.eval_policy", "EvalConfig", "run",
              "success rate, episode length and a GIF of a policy on a task", ()),
+    "train": ("moto_rl.agents.train", "TrainConfig", "run",
+              "RL fine-tuning (PPO / SAC + imitation) of the co-fine-tuned policy with MotoReward", ()),
 }
 
 

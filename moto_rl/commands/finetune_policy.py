@@ -12,35 +12,13 @@ import logging
 from pathlib import Path
 
 from moto_rl.commands.eval_policy import save_eval
-from moto_rl.data.format import iter_episode_paths, read_meta
-from moto_rl.envs.collect import CollectConfig
-from moto_rl.envs.collect import run as collect
+from moto_rl.envs.collect import ensure_demos
 from moto_rl.envs.evaluate import evaluate_policy
 from moto_rl.envs.registry import get_task
 from moto_rl.training.policy_train import FinetuneConfig, train_policy
 
 logger = logging.getLogger(__name__)
-__all__ = ["FinetuneConfig", "run", "ensure_demos"]
-
-
-def _successful(data: str, task: str, policy: str) -> int:
-    try:
-        return sum(bool(read_meta(p).get("success")) for p in iter_episode_paths(data, [task], [policy]))
-    except FileNotFoundError:
-        return 0
-
-
-def ensure_demos(data: str, task: str, policy: str, needed: int, image_size: int, camera: str,
-                 frame_step: int, max_steps: int) -> None:
-    """Record ``policy`` episodes of ``task`` into ``data`` until ``needed`` of them succeeded."""
-    episodes = needed
-    while _successful(data, task, policy) < needed:
-        if episodes > 4 * needed + 10:
-            raise RuntimeError(f"the {policy} policy of {task} succeeded in only "
-                               f"{_successful(data, task, policy)} of {episodes} episodes; need {needed}")
-        collect(CollectConfig(task=task, episodes=episodes, policy=policy, out=data, image_size=image_size,
-                              camera=camera, frame_step=frame_step, max_steps=max_steps, progress=True))
-        episodes += needed - _successful(data, task, policy) + 1
+__all__ = ["FinetuneConfig", "run"]
 
 
 def run(cfg: FinetuneConfig) -> dict:

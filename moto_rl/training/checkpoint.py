@@ -12,7 +12,7 @@ import random
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -35,8 +35,10 @@ def set_rng_state(state: dict[str, Any]) -> None:
                          state["numpy_has_gauss"], state["numpy_gauss"]))
 
 
-def save_checkpoint(run_dir: Path, step: int, model, state: dict[str, Any], keep: int = 2) -> Path:
-    """Write ``checkpoints/<step>`` via a temporary folder + rename; keep the newest ``keep``."""
+def save_checkpoint(run_dir: Path, step: int, model, state: dict[str, Any], keep: int = 2,
+                    extra: Callable[[Path], None] | None = None) -> Path:
+    """Write ``checkpoints/<step>`` via a temporary folder + rename; keep the newest ``keep``.
+    ``extra(folder)`` may write more files (a replay buffer) before the rename."""
     ckpt_root = run_dir / "checkpoints"
     ckpt_root.mkdir(parents=True, exist_ok=True)
     final = ckpt_root / f"{step:08d}"
@@ -44,6 +46,8 @@ def save_checkpoint(run_dir: Path, step: int, model, state: dict[str, Any], keep
     try:
         model.save_pretrained(tmp / "model")
         torch.save(state, tmp / "state.pt")
+        if extra is not None:
+            extra(tmp)
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)

@@ -87,3 +87,18 @@ def test_bad_arguments():
         E.make("reach", image_size=3)
     with pytest.raises(ValueError, match="num_envs"):
         E.make_vec("reach", num_envs=0)
+
+
+def test_closing_one_env_leaves_the_others_frames_intact():
+    """Regression: closing an env (an evaluation env, say) used to leave the other envs rendering
+    black frames, because their GL context was no longer current."""
+    import moto_rl.envs as E
+
+    a = E.make("reach", image_size=32)
+    first = a.reset(seed=0)[0]["pixels"]
+    b = E.make("reach", image_size=32)
+    b.reset(seed=0)
+    b.close()
+    again = a.reset(seed=0)[0]["pixels"]
+    a.close()
+    assert first.sum() > 0 and (again == first).all()

@@ -1,0 +1,150 @@
+"""Configs of ``moto-rl train``: the run, the imitation term, PPO and SAC.
+
+Budgets count env frames. Training episodes have a fixed length (``max_steps``; success does not
+end them) and every collection batch holds whole episodes (``frames_per_batch`` is a multiple of
+``max_steps``), so each batch starts from fresh resets and a checkpoint taken between batches
+resumes the run exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+ALGOS = ("ppo", "sac", "sb3-sac")
+REWARDS = ("moto", "env", "moto+success")
+BC_SCHEDULES = ("constant", "linear", "exp")
+
+
+@dataclass
+class ImitationConfig:
+    """The imitation term on demos: ``w(t) * (arm + gripper loss) + motion_weight * motion CE``.
+
+    ``w`` starts at ``weight`` and follows ``schedule`` to ``final`` over ``decay_frames`` env
+    frames (``exp``: geometric). ``weight = 0`` and ``motion_weight = 0`` turn it off (pure RL).
+    """
+
+    weight: float = field(default=1.0, metadata={"help": "imitation (action) loss weight at the start"})
+    final: float = field(default=0.1, metadata={"help": "weight at the end of the decay"})
+    schedule: str = field(default="linear", metadata={"help": "constant | linear | exp"})
+    decay_frames: int = field(default=50_000, metadata={"help": "env frames over which the weight decays"})
+    motion_weight: float = field(default=0.1, metadata={"help": "weight of the co-fine-tuning motion-token loss"})
+    batch_size: int = 32
+    demos: int = field(default=10, metadata={"help": "expert demos of the task used by the term"})
+    data: str = field(default="data/demos", metadata={"help": "demo folder (missing demos are collected)"})
+
+    def __post_init__(self) -> None:
+        if self.schedule not in BC_SCHEDULES:
+            raise ValueError(f"unknown bc schedule {self.schedule!r}; allowed: {list(BC_SCHEDULES)}")
+        for name in ("weight", "final", "motion_weight"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"bc {name} must be >= 0, got {getattr(self, name)}")
+        if self.schedule == "exp" and (self.weight > 0) != (self.final > 0):
+            raise ValueError("the exp schedule needs weight and final both > 0 (or both 0)")
+        if self.decay_frames < 1 or self.batch_size < 1 or self.demos < 1:
+            raise ValueError("bc decay_frames, batch_size and demos must be >= 1")
+
+    def weight_at(self, frames: int) -> float:
+        if self.schedule == "constant" or self.weight == self.final:
+            return self.weight
+        p = min(1.0, frames / self.decay_frames)
+        if self.schedule == "linear":
+            return self.weight + (self.final - self.weight) * p
+        return self.weight * (self.final / self.weight) ** p
+
+    @property
+    def active(self) -> bool:
+        return self.weight > 0 or self.final > 0 or self.motion_weight > 0
+
+
+@dataclass
+class PPOConfig:
+    frames_per_batch: int = 1000
+    epochs: int = 4
+    minibatch_size: int = 100
+    clip_epsilon: float = 0.2
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    entropy_coeff: float = 1e-3
+    critic_coeff: float = 0.5
+    lr: float = field(default=3e-5, metadata={"help": "policy learning rate"})
+    critic_lr: float = 3e-4
+    max_grad_norm: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:
+            raise ValueError("ppo frames_per_batch, epochs and minibatch_size must be >= 1")
+        if self.frames_per_batch % self.minibatch_size:
+            raise ValueError(f"ppo frames_per_batch ({self.frames_per_batch}) must be a multiple of "
+                             f"minibatch_size ({self.minibatch_size})")
+
+
+@dataclass
+class SACConfig:
+    frames_per_batch: int = 200
+    updates_per_batch: int = 50
+    warmup_frames: int = field(default=1000, metadata={"help": "frames collected before the first update"})
+    buffer_size: int = 100_000
+    batch_size: int = 64
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha_init: float = 0.02
+    lr: float = field(default=3e-5, metadata={"help": "policy learning rate"})
+    critic_lr: float = 3e-4
+    max_grad_norm: float = 1.0
+
+    def __post_init__(self) -> None:
+        if min(self.frames_per_batch, self.updates_per_batch, self.buffer_size, self.batch_size) < 1:
+            raise ValueError("sac frames_per_batch, updates_per_batch, buffer_size and batch_size must be >= 1")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"sac tau must be in (0, 1], got {self.tau}")
+
+
+@dataclass
+class TrainConfig:
+    task: str = field(default="drawer-open", metadata={"help": "Meta-World or dm_control task"})
+    algo: str = field(default="ppo", metadata={"help": "ppo | sac | sb3-sac"})
+    reward: str = field(default="moto", metadata={"help": "moto | env | moto+success"})
+    policy: str = field(default="", metadata={"help": "co-fine-tuned policy folder; empty = fine-tune one first (OUT/policy)"})
+    prior: str = field(default="moto-metaworld", metadata={"help": "prior name or folder (reward and fine-tuning)"})
+    frames: int = field(default=50_000, metadata={"help": "env frames of RL"})
+    max_steps: int = field(default=200, metadata={"help": "env steps per training episode"})
+    success_bonus: float = field(default=1.0, metadata={"help": "reward per successful step with --reward moto+success"})
+    eval_every: int = field(default=5000, metadata={"help": "env frames between evaluations"})
+    eval_episodes: int = 10
+    eval_seed: int = field(default=1000, metadata={"help": "env seed of the first evaluation episode"})
+    ckpt_every: int = field(default=5000, metadata={"help": "env frames between checkpoints"})
+    keep_checkpoints: int = 2
+    out: str = field(default="runs/train", metadata={"help": "run folder"})
+    seed: int = 0
+    resume: bool = field(default=False, metadata={"help": "continue the run in OUT from its newest checkpoint"})
+    wandb: bool = field(default=False, metadata={"help": "also log to wandb (offline unless WANDB_MODE says otherwise)"})
+    threads: int = field(default=0, metadata={"help": "torch threads; 0 = torch's default"})
+    progress: bool = True
+    finetune_steps: int = field(default=1500, metadata={"help": "co-fine-tuning steps when no --policy is given"})
+    bc: ImitationConfig = field(default_factory=ImitationConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algo {self.algo!r}; allowed: {list(ALGOS)}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"unknown reward {self.reward!r}; allowed: {list(REWARDS)}")
+        if self.algo == "sb3-sac" and self.reward != "env":
+            raise ValueError("the sb3-sac baseline learns from the env reward: pass --reward env")
+        for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_episodes < 0:
+            raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")
+        fpb = self.frames_per_batch
+        if fpb % self.max_steps:
+            raise ValueError(f"{self.algo} frames_per_batch ({fpb}) must be a multiple of max_steps "
+                             f"({self.max_steps}) so every batch holds whole episodes")
+        for name in ("eval_every", "ckpt_every"):
+            if getattr(self, name) % fpb:
+                raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of the {self.algo} "
+                                 f"frames_per_batch ({fpb})")
+
+    @property
+    def frames_per_batch(self) -> int:
+        return self.sac.frames_per_batch if self.algo in ("sac", "sb3-sac") else self.ppo.frames_per_batch

@@ -1,0 +1,60 @@
+"""The training env: pixels + state, the chosen reward, resets seeded by the frame counter.
+
+Reset seeds come from the number of env frames taken so far (``seed + frames // max_steps``):
+episodes have a fixed length, so the i-th training episode always starts from the same state,
+in an unbroken run and in one resumed from a checkpoint (which restores the frame counter).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from moto_rl.envs import MotoReward, make, to_torchrl
+
+
+class FrameSeededResets(gym.Wrapper):
+    def __init__(self, env: gym.Env, seed: int, max_steps: int, frames: int = 0):
+        super().__init__(env)
+        self.base_seed, self.max_steps, self.frames = seed, max_steps, frames
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        # The caller's seed is ignored on purpose: the frame counter decides (see module docstring).
+        return self.env.reset(seed=self.base_seed + self.frames // self.max_steps, options=options)
+
+    def step(self, action):
+        self.frames += 1
+        return self.env.step(action)
+
+
+class TrainEnv:
+    """Holds the gymnasium chain (to read and restore its state) and the torchrl env on top."""
+
+    def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0):
+        base = make(task, image_size=prior.info.image_size, camera=prior.info.camera,
+                    max_episode_steps=max_steps)
+        self.moto: MotoReward | None = None
+        env: gym.Env = base
+        if reward != "env":
+            self.moto = MotoReward(base, model=prior, task=task,
+                                   success_bonus=success_bonus if reward == "moto+success" else 0.0)
+            env = self.moto
+        self.seeded = FrameSeededResets(env, seed, max_steps)
+        self.torchrl = to_torchrl(self.seeded)
+
+    def state_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"frames": self.seeded.frames}
+        if self.moto is not None:
+            s = self.moto.stats
+            out["moto_stats"] = [float(s.count), float(s.mean), float(s.m2)]
+            out["moto_nonfinite"] = int(self.moto.nonfinite_count)
+        return out
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.seeded.frames = int(state["frames"])
+        if self.moto is not None and "moto_stats" in state:
+            self.moto.stats.count, self.moto.stats.mean, self.moto.stats.m2 = state["moto_stats"]
+            self.moto.nonfinite_count = int(state["moto_nonfinite"])
+
+    def close(self) -> None:
+        self.torchrl.close()

@@ -1,0 +1,50 @@
+"""The imitation term shared by PPO and SAC: the co-fine-tuning loss on demos, re-weighted.
+
+``loss = w(frames) * (arm_loss_weight * arm + gripper_loss_weight * gripper) + motion_weight * motion CE``
+
+with ``w`` from :class:`~moto_rl.agents.config.ImitationConfig`. It uses the same clips, masks
+and loss weights as ``moto-rl finetune-policy``; its sampler has its own generator, saved with
+the run, so a resumed run draws the same demo batches.
+"""
+from __future__ import annotations
+
+import torch
+
+from moto_rl.agents.config import ImitationConfig
+from moto_rl.policy import DemoClips, MotoPolicy
+
+
+class ImitationTerm:
+    def __init__(self, cfg: ImitationConfig, clips: DemoClips | None, seed: int):
+        if cfg.active and clips is None:
+            raise ValueError("the imitation term is on but no demos were given")
+        self.cfg, self.clips = cfg, clips
+        self.generator = torch.Generator().manual_seed(seed + 12345)
+
+    def loss(self, policy: MotoPolicy, frames: int) -> tuple[torch.Tensor | None, dict[str, float]]:
+        """One demo batch -> (weighted loss or None when off, metrics)."""
+        w, mw = self.cfg.weight_at(frames), self.cfg.motion_weight
+        if self.clips is None or (w == 0 and mw == 0):
+            return None, {"bc_weight": w}
+        idx = torch.randint(0, len(self.clips), (self.cfg.batch_size,), generator=self.generator).tolist()
+        b = self.clips.get(idx)
+        lang, lang_mask = policy._lang(b["instructions"])
+        gpt, dev = policy.gpt, policy.device
+        kw = dict(latent_motion_ids=b["ids"].to(dev), latent_mask=b["latent_mask"].to(dev)) \
+            if gpt.config.latent_motion_pred else {}
+        out = gpt(first_frames=b["frames"].to(dev), lang_features=lang, lang_mask=lang_mask,
+                  actions=b["actions"].to(dev), action_mask=b["action_mask"].to(dev), generator=self.generator, **kw)
+        c = gpt.config
+        action = c.arm_loss_weight * out.loss_arm + c.gripper_loss_weight * out.loss_gripper
+        total = w * action
+        metrics = {"bc_weight": w, "bc_action": action.item()}
+        if out.loss_motion is not None and mw > 0:
+            total = total + mw * out.loss_motion
+            metrics["bc_motion_ce"] = out.loss_motion.item()
+        return total, metrics
+
+    def state_dict(self) -> dict:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,233 @@
+"""The RL loop PPO and SAC share: collect whole episodes, update, evaluate, log, checkpoint, resume.
+
+Per batch: a torchrl ``Collector`` gathers ``frames_per_batch`` frames (whole episodes, fresh
+resets) with the stochastic Moto actor; the algorithm updates; every ``eval_every`` frames the
+deterministic policy (the Gaussian's mean, one action per step) is evaluated on fresh seeds;
+every ``ckpt_every`` frames everything needed to continue is written atomically: the policy,
+critics and target nets, optimizers, replay buffer, MotoReward's running statistics, the demo
+sampler, the frame counter and all RNG states.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file
+from tqdm import tqdm
+
+from moto_rl.agents.config import TrainConfig
+from moto_rl.agents.environment import TrainEnv
+from moto_rl.agents.imitation import ImitationTerm
+from moto_rl.agents.modules import make_actor
+from moto_rl.agents.ppo import PPO
+from moto_rl.agents.sac import SAC
+from moto_rl.envs.evaluate import evaluate_policy
+from moto_rl.envs.registry import get_task
+from moto_rl.models.pretrained import load_state_dict_strict
+from moto_rl.policy import DemoClips, MotoPolicy
+from moto_rl.training.checkpoint import latest_checkpoint, load_state, rng_state, save_checkpoint, set_rng_state
+from moto_rl.utils.io import atomic_write_text
+
+logger = logging.getLogger(__name__)
+ALGORITHMS = {"ppo": PPO, "sac": SAC}
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def rollout_stats(batch, max_steps: int) -> dict[str, float]:
+    """Whole-episode statistics of a collected batch (frames_per_batch = k * max_steps)."""
+    nxt = batch["next"]
+    reward = nxt["reward"].reshape(-1, max_steps)
+    out = {"reward_mean": float(reward.mean()), "reward_std": float(reward.std()),
+           "episode_return": float(reward.sum(-1).mean())}
+    if "success" in nxt.keys():
+        out["success_rate"] = float(nxt["success"].reshape(-1, max_steps).any(-1).float().mean())
+    return out
+
+
+class RLRun:
+    def __init__(self, cfg: TrainConfig, policy: MotoPolicy, prior, clips: DemoClips | None):
+        self.cfg, self.policy = cfg, policy
+        self.run_dir = Path(cfg.out)
+        seed_everything(cfg.seed)  # critics are initialised below; a resume overwrites them
+        spec = get_task(cfg.task)
+        self.instruction = policy.config.tasks.get(spec.name) or spec.instruction
+        self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus)
+        tenv = self.env.torchrl
+        state_dim = tenv.observation_spec["observation"].shape[-1]
+        self.actor = make_actor(policy, self.instruction, tenv.action_spec)
+        self.imitation = ImitationTerm(cfg.bc, clips, cfg.seed)
+        algo_cfg = cfg.ppo if cfg.algo == "ppo" else cfg.sac
+        self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
+                                         tenv.action_spec, self.imitation)
+        self.frames = 0
+        self.evals: list[dict[str, Any]] = []
+        self.log_rows: list[dict[str, Any]] = []
+        self._writer = None
+        self._wandb = None
+
+    # ------------------------------------------------------------------ state
+    def _state(self) -> dict[str, Any]:
+        return {"frames": self.frames, "rng": rng_state(), "env": self.env.state_dict(),
+                "imitation": self.imitation.state_dict(),
+                "modules": {k: {n: t for n, t in m.state_dict().items() if "text_encoder" not in n}
+                            for k, m in self.algo.modules.items()},
+                "optimizers": {k: o.state_dict() for k, o in self.algo.optimizers.items()},
+                "evals": json.dumps(self.evals), "log": json.dumps(self.log_rows)}
+
+    def save(self) -> Path:
+        return save_checkpoint(self.run_dir, self.frames, self.policy, self._state(),
+                               keep=self.cfg.keep_checkpoints, extra=self.algo.extra_save)
+
+    def resume(self) -> bool:
+        ckpt = latest_checkpoint(self.run_dir)
+        if ckpt is None:
+            logger.info("no checkpoint in %s: starting from scratch", self.run_dir)
+            return False
+        state = load_state(ckpt)
+        load_state_dict_strict(self.policy, load_file(str(ckpt / "model" / "model.safetensors")),
+                               source=str(ckpt), skip_prefixes=self.policy._skip_prefixes())
+        for k, m in self.algo.modules.items():
+            m.load_state_dict(state["modules"][k], strict=False)
+        for k, o in self.algo.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        self.algo.extra_load(ckpt)
+        self.env.load_state_dict(state["env"])
+        self.imitation.load_state_dict(state["imitation"])
+        self.frames = int(state["frames"])
+        self.evals, self.log_rows = json.loads(state["evals"]), json.loads(state["log"])
+        self._rng = state["rng"]
+        logger.info("resumed from %s at %d frames", ckpt, self.frames)
+        return True
+
+    # ------------------------------------------------------------------ logging
+    def _open_loggers(self) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self._writer = SummaryWriter(str(self.run_dir / "tb"))
+        if self.cfg.wandb:
+            import wandb
+
+            os.environ.setdefault("WANDB_MODE", "offline")
+            from dataclasses import asdict
+
+            self._wandb = wandb.init(project="moto_rl", dir=str(self.run_dir), config=asdict(self.cfg),
+                                     resume="allow", id=self.run_dir.name)
+
+    def log(self, metrics: dict[str, float]) -> None:
+        for k, v in metrics.items():
+            self._writer.add_scalar(k, v, self.frames)
+        if self._wandb is not None:
+            self._wandb.log(metrics, step=self.frames)
+
+    def evaluate(self) -> dict[str, Any]:
+        cfg = self.cfg
+        res = evaluate_policy(self.policy, cfg.task, cfg.eval_episodes, seed=cfg.eval_seed,
+                              max_steps=cfg.max_steps, execute_steps=1, mode="readout",
+                              instruction=self.instruction)
+        row = {"frames": self.frames, "success_rate": res.success_rate, "mean_length": res.mean_length,
+               "env_return": float(np.mean(res.returns))}
+        self.evals.append(row)
+        self.log({f"eval/{k}": v for k, v in row.items() if k != "frames"})
+        logger.info("eval @ %d frames: success %.2f, length %.1f", self.frames, row["success_rate"],
+                    row["mean_length"])
+        return row
+
+    # ------------------------------------------------------------------ loop
+    def fit(self) -> dict[str, Any]:
+        from torchrl.collectors import Collector
+
+        cfg = self.cfg
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._rng = None
+        if cfg.resume:
+            self.resume()
+        elif latest_checkpoint(self.run_dir) is not None:
+            raise ValueError(f"{self.run_dir} already holds checkpoints: pass --resume true to continue "
+                             f"or choose another --out")
+        if self._rng is None:
+            seed_everything(cfg.seed)
+        self._open_loggers()
+        self.policy.eval()  # no dropout: the log-probs of collection and update must agree
+        if not self.evals and cfg.eval_episodes:
+            self.evaluate()  # the pre-RL policy
+        collector = Collector(self.env.torchrl, self.actor, frames_per_batch=cfg.frames_per_batch,
+                              total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False)
+        if self._rng is not None:
+            set_rng_state(self._rng)  # after the collector's construction, as in the unbroken run
+        bar = tqdm(total=cfg.frames, initial=self.frames, desc=f"{cfg.algo} {cfg.task}", unit="frame",
+                   disable=not cfg.progress, dynamic_ncols=True)
+        t0, done = time.time(), self.frames >= cfg.frames
+        try:
+            for batch in ([] if done else collector):
+                self.frames += batch.numel()
+                stats = rollout_stats(batch, cfg.max_steps)
+                metrics = self.algo.update(batch, self.frames)
+                row = {"frames": self.frames, **stats, **metrics}
+                self.log_rows.append(row)
+                self.log({**{f"reward/{k}": v for k, v in stats.items()},
+                          **{f"losses/{k}": v for k, v in metrics.items()},
+                          "charts/fps": self.frames / max(1e-9, time.time() - t0)})
+                bar.update(batch.numel())
+                bar.set_postfix(success=f"{stats.get('success_rate', 0):.2f}",
+                                eval=f"{self.evals[-1]['success_rate']:.2f}" if self.evals else "-")
+                done = self.frames >= cfg.frames
+                if cfg.eval_episodes and (self.frames % cfg.eval_every == 0 or done):
+                    self.evaluate()
+                if self.frames % cfg.ckpt_every == 0 or done:
+                    self.save()
+                if done:
+                    break
+        finally:
+            bar.close()
+            collector.shutdown()
+            self._writer.close()
+            if self._wandb is not None:
+                self._wandb.finish()
+        return self.report()
+
+    def report(self) -> dict[str, Any]:
+        final = self.run_dir / "final"
+        self.policy.save_pretrained(final)
+        report = {"task": self.cfg.task, "algo": self.cfg.algo, "reward": self.cfg.reward, "frames": self.frames,
+                  "bc_weight": self.cfg.bc.weight, "evals": self.evals, "train": self.log_rows,
+                  "pre_rl_success": self.evals[0]["success_rate"] if self.evals else None,
+                  "final_success": self.evals[-1]["success_rate"] if self.evals else None}
+        atomic_write_text(self.run_dir / "report.json", json.dumps(report, indent=2))
+        plot_success(report, self.run_dir / "success.png")
+        return report
+
+
+def plot_success(report: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    if report["evals"]:
+        ax.plot([e["frames"] for e in report["evals"]], [e["success_rate"] for e in report["evals"]], "o-",
+                label="eval (deterministic)")
+    train = [r for r in report["train"] if "success_rate" in r]
+    if train:
+        ax.plot([r["frames"] for r in train], [r["success_rate"] for r in train], ".", alpha=0.5,
+                label="rollouts (stochastic)")
+    ax.set(xlabel="env frames", ylabel="success rate", ylim=(-0.05, 1.05),
+           title=f"{report['algo']} {report['task']} ({report['reward']} reward)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,56 @@
+"""torchrl modules around a :class:`~moto_rl.policy.MotoPolicy`, and the state critics.
+
+The actor reads ``"pixels"`` (what the policy was co-fine-tuned on) and writes ``loc``/``scale``
+of an independent Normal; samples go to the env unclipped (the env clips to [-1, 1]), so the
+log-probabilities are those of the actions taken. The critics read the simulator ``"state"``
+(privileged information, used only for training: the policy never sees it).
+"""
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
+
+from moto_rl.policy import MotoPolicy
+
+
+class MotoActorNet(nn.Module):
+    """pixels (..., H, W, 3) uint8 -> (loc, scale) (..., act_dim), for one fixed instruction."""
+
+    def __init__(self, policy: MotoPolicy, instruction: str):
+        super().__init__()
+        self.policy, self.instruction = policy, instruction
+        policy._lang([instruction])  # load the text encoder and cache the instruction now
+
+    def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lead = pixels.shape[:-3]
+        flat = pixels.reshape(-1, *pixels.shape[-3:])
+        loc, scale = self.policy.loc_scale(flat, [self.instruction] * flat.shape[0])
+        return loc.reshape(*lead, -1), scale.reshape(*lead, -1)
+
+
+def make_actor(policy: MotoPolicy, instruction: str, action_spec) -> ProbabilisticActor:
+    net = TensorDictModule(MotoActorNet(policy, instruction), in_keys=["pixels"], out_keys=["loc", "scale"])
+    return ProbabilisticActor(net, in_keys=["loc", "scale"], spec=action_spec, distribution_class=IndependentNormal,
+                              return_log_prob=True, default_interaction_type="random")
+
+
+def make_value(state_dim: int, hidden: int = 256) -> ValueOperator:
+    return ValueOperator(MLP(in_features=state_dim, out_features=1, num_cells=[hidden, hidden],
+                             activation_class=nn.Tanh), in_keys=["observation"])
+
+
+class _StateAction(nn.Module):
+    def __init__(self, state_dim: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.mlp = MLP(in_features=state_dim + act_dim, out_features=1, num_cells=[hidden, hidden],
+                       activation_class=nn.ReLU)
+
+    def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.mlp(torch.cat([state, action], dim=-1))
+
+
+def make_qvalue(state_dim: int, act_dim: int, hidden: int = 256) -> ValueOperator:
+    return ValueOperator(_StateAction(state_dim, act_dim, hidden), in_keys=["observation", "action"],
+                         out_keys=["state_action_value"])

@@ -1,0 +1,57 @@
+"""PPO on torchrl (``ClipPPOLoss`` + ``GAE``) with the imitation term added to every minibatch."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from moto_rl.agents.config import PPOConfig
+from moto_rl.agents.imitation import ImitationTerm
+from moto_rl.agents.modules import make_value
+from moto_rl.agents.updates import optimizer_step, trainable
+
+
+class PPO:
+    name = "ppo"
+
+    def __init__(self, cfg: PPOConfig, actor, policy, state_dim: int, act_dim: int, action_spec,
+                 imitation: ImitationTerm):
+        self.cfg, self.policy, self.imitation = cfg, policy, imitation
+        self.critic = make_value(state_dim)
+        self.advantage = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=self.critic, average_gae=False)
+        self.loss = ClipPPOLoss(actor, self.critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
+                                critic_coeff=cfg.critic_coeff, normalize_advantage=True,
+                                loss_critic_type="smooth_l1")
+        self.optimizers = {"actor": torch.optim.Adam(trainable(policy), lr=cfg.lr),
+                           "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr)}
+        self.modules = {"critic": self.critic}
+
+    def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
+        cfg = self.cfg
+        with torch.no_grad():
+            self.advantage(batch)
+        data = batch.reshape(-1)
+        sums: dict[str, float] = {}
+        n_mb = 0
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(data.shape[0])
+            for s in range(0, data.shape[0], cfg.minibatch_size):
+                out = self.loss(data[perm[s:s + cfg.minibatch_size]])
+                terms = {k: out[k] for k in ("loss_objective", "loss_critic", "loss_entropy")}
+                il, il_metrics = self.imitation.loss(self.policy, frames)
+                if il is not None:
+                    terms["loss_imitation"] = il
+                total = sum(terms.values())
+                gnorm = optimizer_step(list(self.optimizers.values()), total, cfg.max_grad_norm)
+                for k, v in {**{k: v.item() for k, v in terms.items()}, **il_metrics, "grad_norm": gnorm,
+                             "entropy": float(out["entropy"]) if "entropy" in out.keys() else 0.0}.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n_mb += 1
+        return {k: v / n_mb for k, v in sums.items()}
+
+    def extra_save(self, folder) -> None:
+        pass
+
+    def extra_load(self, folder) -> None:
+        pass

@@ -1,0 +1,67 @@
+"""SAC on torchrl (``SACLoss`` with twin Q critics, ``SoftUpdate``, a ``ReplayBuffer``), with the
+imitation term added to the actor loss of every update."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from moto_rl.agents.config import SACConfig
+from moto_rl.agents.imitation import ImitationTerm
+from moto_rl.agents.modules import make_qvalue
+from moto_rl.agents.updates import optimizer_step, trainable
+
+STORED_KEYS = ("pixels", "observation", "action", ("next", "pixels"), ("next", "observation"),
+               ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
+
+
+class SAC:
+    name = "sac"
+
+    def __init__(self, cfg: SACConfig, actor, policy, state_dim: int, act_dim: int, action_spec,
+                 imitation: ImitationTerm):
+        self.cfg, self.policy, self.imitation = cfg, policy, imitation
+        self.qvalue = make_qvalue(state_dim, act_dim)
+        self.loss = SACLoss(actor, self.qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init,
+                            action_spec=action_spec, delay_qvalue=True)
+        self.loss.make_value_estimator(gamma=cfg.gamma)
+        self.target = SoftUpdate(self.loss, tau=cfg.tau)
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), sampler=RandomSampler(),
+                                   batch_size=cfg.batch_size)
+        q_params = list(self.loss.qvalue_network_params.values(True, True))
+        self.actor_opt = torch.optim.Adam(trainable(policy), lr=cfg.lr)
+        self.critic_opt = torch.optim.Adam(q_params, lr=cfg.critic_lr)
+        self.alpha_opt = torch.optim.Adam([self.loss.log_alpha], lr=cfg.critic_lr)
+        self.modules = {"loss": self.loss}
+        self.optimizers = {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+
+    def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
+        cfg = self.cfg
+        self.buffer.extend(batch.reshape(-1).select(*STORED_KEYS))
+        if len(self.buffer) < cfg.warmup_frames:
+            return {"buffer": float(len(self.buffer))}
+        sums: dict[str, float] = {}
+        for _ in range(cfg.updates_per_batch):
+            out = self.loss(self.buffer.sample())
+            terms = {k: out[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha")}
+            il, il_metrics = self.imitation.loss(self.policy, frames)
+            if il is not None:
+                terms["loss_imitation"] = il
+            total = sum(terms.values())
+            gnorm = optimizer_step(list(self.optimizers.values()), total, cfg.max_grad_norm)
+            self.target.step()
+            for k, v in {**{k: v.item() for k, v in terms.items()}, **il_metrics, "grad_norm": gnorm,
+                         "alpha": float(out["alpha"]), "entropy": float(out["entropy"])}.items():
+                sums[k] = sums.get(k, 0.0) + v
+        metrics = {k: v / cfg.updates_per_batch for k, v in sums.items()}
+        metrics["buffer"] = float(len(self.buffer))
+        return metrics
+
+    def extra_save(self, folder: Path) -> None:
+        self.buffer.dumps(str(Path(folder) / "replay"))
+
+    def extra_load(self, folder: Path) -> None:
+        self.buffer.loads(str(Path(folder) / "replay"))

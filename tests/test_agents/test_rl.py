@@ -1,0 +1,142 @@
+"""RL fine-tuning: PPO and SAC updates with the imitation term, determinism, kill-and-resume,
+the CLI, and bad flags. Everything runs on a tiny random prior at 32 px, a few dozen frames."""
+import json
+
+import pytest
+import torch
+
+from moto_rl.agents import ImitationConfig, PPOConfig, SACConfig, TrainConfig
+from moto_rl.agents.train import run
+from moto_rl.data import episode_path, write_episode
+from moto_rl.policy import MotoPolicy
+from tests.test_policy.test_finetune import demo
+from tests.tiny_prior import save_tiny_prior, tiny_prior
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rl")
+    prior_dir = save_tiny_prior(root / "prior", dt=2, steps=3)
+    torch.manual_seed(0)
+    MotoPolicy.from_prior(tiny_prior(dt=2, steps=3), tasks={"reach": "reach the goal position"}) \
+        .save_pretrained(root / "policy")
+    for s in range(3):
+        write_episode(episode_path(root / "demos", "reach", "expert", s), demo(s))
+    return root
+
+
+def config(assets, out, algo="ppo", frames=32, **kw):
+    base = dict(task="reach", algo=algo, reward="moto", policy=str(assets / "policy"), prior=str(assets / "prior"),
+                frames=frames, max_steps=8, eval_every=16, eval_episodes=1, ckpt_every=16, out=str(out),
+                progress=False, seed=3,
+                bc=ImitationConfig(demos=2, data=str(assets / "demos"), batch_size=4),
+                ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2),
+                sac=SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames=16, batch_size=8))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def params(run_dir):
+    return MotoPolicy.from_pretrained(run_dir / "final").state_dict()
+
+
+@pytest.mark.parametrize("algo,terms", [("ppo", ["loss_objective", "loss_critic", "loss_entropy", "loss_imitation"]),
+                                        ("sac", ["loss_actor", "loss_qvalue", "loss_alpha", "loss_imitation"])])
+def test_one_update_has_every_loss_term_and_moves_the_policy(assets, tmp_path, algo, terms):
+    report = run(config(assets, tmp_path / algo, algo, frames=16))
+    row = report["train"][-1]
+    for t in terms + ["bc_action", "bc_motion_ce"]:
+        assert t in row and torch.isfinite(torch.tensor(row[t])), (t, row)
+    assert row["bc_weight"] > 0
+    before = MotoPolicy.from_pretrained(assets / "policy").state_dict()
+    after = params(tmp_path / algo)
+    moved = [k for k in before if not torch.equal(before[k], after[k])]
+    assert "log_std" in moved and any(k.startswith("gpt.arm_head") for k in moved)
+    assert report["pre_rl_success"] is not None and len(report["evals"]) == 2
+    assert (tmp_path / algo / "success.png").is_file()
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_same_seed_same_result(assets, tmp_path, algo):
+    a = run(config(assets, tmp_path / "a", algo))
+    b = run(config(assets, tmp_path / "b", algo))
+    assert a["train"] == b["train"]
+    pa, pb = params(tmp_path / "a"), params(tmp_path / "b")
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, monkeypatch):
+    whole = run(config(assets, tmp_path / "whole", algo))
+    from moto_rl.agents import loop
+
+    calls = {"n": 0}
+    real = loop.RLRun.save
+
+    def crash_after_first_checkpoint(self):
+        out = real(self)
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise KeyboardInterrupt("killed")
+        return out
+
+    monkeypatch.setattr(loop.RLRun, "save", crash_after_first_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        run(config(assets, tmp_path / "broken", algo))
+    monkeypatch.setattr(loop.RLRun, "save", real)
+    with pytest.raises(ValueError, match="--resume true"):
+        run(config(assets, tmp_path / "broken", algo))
+    resumed = run(config(assets, tmp_path / "broken", algo, resume=True))
+    assert resumed["train"] == whole["train"] and resumed["evals"] == whole["evals"]
+    pw, pr = params(tmp_path / "whole"), params(tmp_path / "broken")
+    assert all(torch.equal(pw[k], pr[k]) for k in pw)
+
+
+def test_pure_rl_and_env_reward(assets, tmp_path):
+    report = run(config(assets, tmp_path / "pure", "ppo", frames=16, reward="env",
+                        bc=ImitationConfig(weight=0, final=0, motion_weight=0, data=str(assets / "demos"))))
+    assert "loss_imitation" not in report["train"][-1]
+
+
+def test_cli_smoke(assets, tmp_path, capsys):
+    from moto_rl.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["train", "--task", "reach", "--algo", "ppo", "--policy", str(assets / "policy"),
+                 "--prior", str(assets / "prior"), "--frames", "200", "--max_steps", "20", "--eval_every", "200",
+                 "--ckpt_every", "100", "--eval_episodes", "1", "--ppo.frames_per_batch", "100",
+                 "--ppo.minibatch_size", "50", "--ppo.epochs", "1", "--bc.demos", "2", "--bc.batch_size", "4",
+                 "--bc.data", str(assets / "demos"), "--out", str(out), "--progress", "false",
+                 "--reward", "moto+success"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames"] == 200 and len(report["train"]) == 2
+    assert "success" in capsys.readouterr().out and list((out / "tb").iterdir())
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--algo", "dqn"], "unknown algo 'dqn'"),
+    (["--reward", "likelihood"], "unknown reward 'likelihood'"),
+    (["--algo", "sb3-sac"], "--reward env"),
+    (["--max_steps", "300"], "multiple of max_steps"),
+    (["--bc.schedule", "cosine"], "unknown bc schedule 'cosine'"),
+    (["--eval_every", "1500"], "multiple of the ppo frames_per_batch"),
+])
+def test_bad_flags_are_rejected(flags, message, capsys):
+    from moto_rl.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["train", *flags])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_unknown_task_is_named(tmp_path):
+    with pytest.raises(ValueError, match="drawer-opne"):
+        run(TrainConfig(task="drawer-opne", out=str(tmp_path)))
+
+
+def test_bc_schedules():
+    lin = ImitationConfig(weight=1.0, final=0.0, schedule="linear", decay_frames=100)
+    assert (lin.weight_at(0), lin.weight_at(50), lin.weight_at(500)) == (1.0, 0.5, 0.0)
+    exp = ImitationConfig(weight=1.0, final=0.01, schedule="exp", decay_frames=100)
+    assert exp.weight_at(50) == pytest.approx(0.1)
+    assert ImitationConfig(schedule="constant").weight_at(10**6) == 1.0
