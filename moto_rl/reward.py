@@ -80,9 +80,18 @@ class MotionScorer:
             mask[i, :len(x)] = 1
         if self.score_kind == "conditional":
             return self._reduce(self.prior.token_log_probs(context_frames, pad, instructions, mask), mask, lengths)
-        # one forward pass over [with instruction; without]
-        both = self.prior.token_log_probs(np.concatenate([context_frames, context_frames]), pad.repeat(2, 1, 1),
-                                          list(instructions) + [""] * b, mask.repeat(2, 1))
+        # one forward pass over [with instruction; without]; the context frames are encoded once
+        gpt = self.prior.gpt
+        if gpt.vision.takes_pixels:
+            from moto_rl.models.vision import preprocess_frames
+
+            vc = gpt.config.vision
+            feats = gpt.vision(preprocess_frames(context_frames, vc.image_size, vc.norm, device=self.prior.device))
+            both = gpt.log_prob(vision_features=feats.repeat(2, 1, 1), instructions=list(instructions) + [""] * b,
+                                latent_motion_ids=pad.repeat(2, 1, 1), latent_mask=mask.repeat(2, 1))
+        else:
+            both = self.prior.token_log_probs(np.concatenate([context_frames, context_frames]), pad.repeat(2, 1, 1),
+                                              list(instructions) + [""] * b, mask.repeat(2, 1))
         cond = self._reduce(both[:b], mask, lengths)
         uncond = self._reduce(both[b:], mask, lengths)
         w = self.prior.info.contrast_weight

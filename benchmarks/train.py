@@ -1,0 +1,110 @@
+"""RL fine-tuning on drawer-open: does Moto's likelihood alone make the co-fine-tuned policy better?
+
+One co-fine-tuned starting policy (``moto-rl finetune-policy`` defaults, 10 demos) is shared by
+every run. Then, with the same frame budget, evaluation cadence and seeds:
+
+* ``ppo``     PPO + imitation, MotoReward only (no env reward): ``moto-rl train --algo ppo``;
+* ``sac``     SAC + imitation, MotoReward only: ``moto-rl train --algo sac``;
+* ``sb3-sac`` stable-baselines3 SAC on the state with the env's dense reward (baseline).
+
+The pre-RL success is the starting policy's evaluation (first eval of the PPO runs). Runs resume
+when the benchmark is restarted (``moto-rl train --resume true``), finished ones are skipped. Ends
+with RESULT lines; the plot goes to ``OUT/success_vs_frames.png``.
+
+    python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
+        [--eval-every 5000] [--eval-episodes 10] [--threads 1]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from moto_rl.agents import TrainConfig
+from moto_rl.agents.train import run as train
+from moto_rl.training.policy_train import FinetuneConfig, train_policy
+from moto_rl.training.trainer import TrainerConfig
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="drawer-open")
+    ap.add_argument("--frames", type=int, default=50_000)
+    ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--algos", default="ppo,sac,sb3-sac")
+    ap.add_argument("--eval-every", type=int, default=5000)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--policy", default="", help="starting policy; default: fine-tune one into OUT/policy")
+    ap.add_argument("--finetune-steps", type=int, default=1500)
+    ap.add_argument("--data", default="data/demos")
+    ap.add_argument("--out", default="runs/bench_train")
+    ap.add_argument("--model", default="moto-metaworld")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    out = Path(args.out)
+    policy = args.policy
+    if not policy:
+        from moto_rl.envs.collect import ensure_demos
+        from moto_rl.prior import MotoPrior
+
+        prior = MotoPrior.from_pretrained(args.model)
+        ensure_demos(args.data, args.task, "expert", 10, prior.info.image_size, prior.info.camera, 2, 200)
+        pdir = out / "policy"
+        if not (pdir / "final" / "model.safetensors").is_file():
+            train_policy(FinetuneConfig(task=args.task, demos=10, val_demos=0, data=args.data, prior=args.model,
+                                        eval_episodes=0,
+                                        train=TrainerConfig(out=str(pdir), steps=args.finetune_steps,
+                                                            eval_every=args.finetune_steps, resume=True,
+                                                            threads=args.threads, progress=False)), prior)
+        policy = str(pdir / "final")
+    reports: dict[str, list[dict]] = {}
+    for algo in args.algos.split(","):
+        for seed in [int(s) for s in args.seeds.split(",")]:
+            run_dir = out / f"{algo}_seed{seed}"
+            rep_path = run_dir / "report.json"
+            if rep_path.is_file() and json.loads(rep_path.read_text())["frames"] >= args.frames:
+                rep = json.loads(rep_path.read_text())
+            else:
+                rep = train(TrainConfig(task=args.task, algo=algo, reward="env" if algo == "sb3-sac" else "moto",
+                                        policy=policy, prior=args.model, frames=args.frames, seed=seed,
+                                        eval_every=args.eval_every, ckpt_every=args.eval_every,
+                                        eval_episodes=args.eval_episodes, out=str(run_dir),
+                                        resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
+                                        progress=False, bc={"data": args.data}))
+            reports.setdefault(algo, []).append(rep)
+            print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
+    plot(reports, out / "success_vs_frames.png", args.task)
+    pre = [r["pre_rl_success"] for r in reports.get("ppo", []) + reports.get("sac", [])]
+    print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
+    for algo, reps in reports.items():
+        name = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env"}[algo]
+        print(f"RESULT {name}_success_at_budget {np.mean([r['final_success'] for r in reps]):.3f}")
+    moto = [r["final_success"] for a in ("ppo", "sac") for r in reports.get(a, [])]
+    if moto:
+        best = max(np.mean([r["final_success"] for r in reports[a]]) for a in ("ppo", "sac") if a in reports)
+        print(f"RESULT moto_reward_success_at_budget {best:.3f}")
+
+
+def plot(reports: dict, path: Path, task: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for algo, reps in reports.items():
+        frames = [e["frames"] for e in reps[0]["evals"]]
+        succ = np.array([[e["success_rate"] for e in r["evals"]][:len(frames)] for r in reps])
+        label = f"{algo} ({'env' if algo == 'sb3-sac' else 'MotoReward'} reward, {len(reps)} seeds)"
+        ax.plot(frames, succ.mean(0), "o-", label=label)
+        ax.fill_between(frames, succ.min(0), succ.max(0), alpha=0.2)
+    ax.set(xlabel="env frames", ylabel="eval success rate", ylim=(-0.05, 1.05), title=task)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+if __name__ == "__main__":
+    main()
