@@ -125,6 +125,11 @@ class TrainConfig:
     sac: SACConfig = field(default_factory=SACConfig)
 
     def __post_init__(self) -> None:
+        from moto_rl.models.gpt.configuration import _as_config
+
+        self.bc = _as_config(self.bc, ImitationConfig, "bc")
+        self.ppo = _as_config(self.ppo, PPOConfig, "ppo")
+        self.sac = _as_config(self.sac, SACConfig, "sac")
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; allowed: {list(ALGOS)}")
         if self.reward not in REWARDS:

@@ -120,3 +120,19 @@ def test_finetune_unknown_task_is_named(tmp_path):
 
     with pytest.raises(ValueError, match="drawer-opne"):
         run(FinetuneConfig(task="drawer-opne", data=str(tmp_path)))
+
+
+def test_multi_task_finetune_conditions_on_each_instruction(tmp_path):
+    data = tmp_path / "demos"
+    for task, text in (("reach", "reach the goal position"), ("drawer-open", "open the drawer")):
+        for s in range(2):
+            ep = demo(s, task=task)
+            ep.meta["instruction"] = text
+            write_episode(episode_path(data, task, "expert", s), ep)
+    cfg = FinetuneConfig(task="reach,drawer-open", demos=2, val_demos=0, data=str(data), eval_episodes=0,
+                         train=TrainerConfig(out=str(tmp_path / "mt"), steps=3, batch_size=4, progress=False))
+    policy = train_policy(cfg, tiny_prior(dt=2, steps=3))
+    assert policy.config.tasks == {"reach": "reach the goal position", "drawer-open": "open the drawer"}
+    f = np.stack([demo(0).frames[0]] * 2)
+    a = policy.act_chunk(f, ["reach the goal position", "open the drawer"])
+    assert not torch.allclose(a[0], a[1])  # same frame, different instruction, different actions
