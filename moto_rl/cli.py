@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     add_config_arguments(parser, cfg_cls, positional=positional)
     args = parser.parse_args(rest)
     try:
-        cfg = config_from_args(cfg_cls, args)
+        cfg = config_from_args(cfg_cls, args, default_preset=cmd)
     except ValueError as exc:
         parser.error(str(exc))
     run(cfg)

@@ -3,7 +3,8 @@
 Every command has a dataclass config. Values come, in order of precedence, from
 
 1. command-line flags (``--episodes 20``, ``--model.n_layer 4``; nested fields use dots),
-2. a YAML preset (``--config collect`` finds ``configs/collect.yaml``; a path works too),
+2. a YAML preset (``--config collect`` finds ``configs/collect.yaml``; a path works too); without
+   ``--config``, the command's own ``configs/<command>.yaml`` when it exists,
 3. the dataclass defaults.
 
 Unknown keys are errors that name the key and list the allowed ones. Configs validate themselves in
@@ -164,9 +165,14 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type,
         parser.add_argument(*flags, dest=dest, default=argparse.SUPPRESS, metavar="V", help=shown)
 
 
-def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
+def config_from_args(cls: type[T], args: argparse.Namespace, default_preset: str | None = None) -> T:
+    """``default_preset`` (the command's own ``configs/<command>.yaml``) applies when no ``--config``
+    is given."""
     overrides = {}
     for key, value in vars(args).items():
         if key.startswith("cfg__"):
             overrides[key[5:].replace("__", ".")] = parse_value(value) if isinstance(value, str) else value
-    return load_config(cls, getattr(args, "config", None), overrides)
+    preset = getattr(args, "config", None)
+    if not preset and default_preset and (config_dir() / f"{default_preset}.yaml").is_file():
+        preset = default_preset
+    return load_config(cls, preset, overrides)

@@ -57,3 +57,20 @@ def test_shipped_presets_load():
     assert cfg.frame_step >= 1
     with pytest.raises(ValueError, match="not found; available presets"):
         find_preset("nope")
+
+
+def test_command_presets_are_the_cli_defaults(monkeypatch):
+    """configs/<command>.yaml applies when no --config is given; every key in it is valid."""
+    import argparse
+
+    from moto_rl.agents import TrainConfig
+    from moto_rl.config import add_config_arguments, config_from_args, load_config
+    from moto_rl.training.policy_train import FinetuneConfig
+
+    for name, cls in (("train", TrainConfig), ("finetune-policy", FinetuneConfig)):
+        parser = argparse.ArgumentParser()
+        add_config_arguments(parser, cls)
+        got = config_from_args(cls, parser.parse_args([]), default_preset=name)
+        assert got == load_config(cls, name)
+        flagged = config_from_args(cls, parser.parse_args(["--task", "door-open"]), default_preset=name)
+        assert flagged.task == "door-open"

@@ -1,0 +1,31 @@
+# Defaults of `moto-rl train` (applied when no --config is given; flags override them).
+# The recipe: PPO + imitation on the co-fine-tuned Moto policy, MotoReward only, 50k env frames.
+algo: ppo
+reward: moto
+frames: 50000
+max_steps: 200
+eval_every: 5000
+eval_episodes: 10
+ckpt_every: 5000
+finetune_steps: 1500
+bc:
+  weight: 1.0
+  final: 0.1
+  schedule: linear
+  decay_frames: 50000
+  motion_weight: 0.1
+  demos: 10
+ppo:
+  frames_per_batch: 1000
+  epochs: 4
+  minibatch_size: 100
+  lr: 3.0e-5
+  critic_lr: 3.0e-4
+  entropy_coeff: 1.0e-3
+sac:
+  frames_per_batch: 200
+  updates_per_batch: 50
+  warmup_frames: 1000
+  batch_size: 64
+  lr: 3.0e-5
+  critic_lr: 3.0e-4
