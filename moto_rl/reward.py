@@ -71,7 +71,9 @@ class MotionScorer:
         """``context_frames`` (B, H, W, 3); ``ids[b]`` (m_b, 8) the pairs of env b's window, the
         newest last (1 <= m_b <= window). Returns raw log-likelihoods (B,)."""
         b = len(ids)
-        W = self.window
+        W = max(len(x) for x in ids)  # causal: padding past the longest window changes nothing, skip it
+        if W > self.window:
+            raise ValueError(f"a window holds {W} pairs; this scorer takes at most {self.window}")
         pad = torch.zeros((b, W, ids[0].shape[-1]), dtype=torch.long, device=self.prior.device)
         mask = torch.zeros((b, W), device=self.prior.device)
         lengths = torch.tensor([len(x) for x in ids], device=self.prior.device)
