@@ -11,7 +11,9 @@ Scores (per-token log-probabilities averaged over all tokens of the trajectory):
 * ``"unconditional"``: the same with the empty instruction (Moto-GPT is trained with instruction
   dropout, so it knows both);
 * ``"contrast"``: ``conditional + w * (conditional - unconditional)`` with ``w`` the prior's
-  ``contrast_weight``: plausible motion that the instruction explains better than "any motion".
+  ``contrast_weight``: plausible motion that the instruction explains better than "any motion";
+* ``"pmi"``: ``conditional - unconditional`` alone (pointwise mutual information of motion and
+  instruction): how much the instruction explains the motion, whatever its plausibility.
 
 Higher is more plausible. The default is the prior's ``score`` (see the README for why).
 """
@@ -26,7 +28,7 @@ import torch
 from moto_rl.data.format import Episode
 from moto_rl.prior import MotoPrior
 
-SCORES = ("conditional", "unconditional", "contrast")
+SCORES = ("conditional", "unconditional", "contrast", "pmi")
 _PRIORS: dict[str, MotoPrior] = {}
 
 
@@ -115,6 +117,8 @@ def _combine(cond: np.ndarray, uncond: np.ndarray, score: str, w: float) -> floa
         return float(cond.mean())
     if score == "unconditional":
         return float(uncond.mean())
+    if score == "pmi":
+        return float(cond.mean() - uncond.mean())
     return float(cond.mean() + w * (cond.mean() - uncond.mean()))
 
 

@@ -62,6 +62,8 @@ def test_rank_api_on_episodes_and_frames(smoke_prior):
     frames = np.repeat(eps[0].frames, 2, axis=0)[: eps[0].length + 1]  # stored every 2 steps -> env rate
     detail = score_trajectories([frames, eps[0]], task="reach", model=str(prior_dir), score="conditional")
     np.testing.assert_allclose(detail[0].conditional, detail[1].conditional, rtol=1e-5)
+    pmi = score_trajectories([eps[0]], task="reach", model=str(prior_dir), score="pmi")[0]
+    assert pmi.score == pytest.approx(pmi.conditional.mean() - pmi.unconditional.mean(), abs=1e-6)
     with pytest.raises(ValueError, match="must be uint8"):
         moto_rl.rank([frames.astype(np.float32)], task="reach", model=str(prior_dir))
     with pytest.raises(ValueError, match=r"shape \(T, 32, 32, 3\)"):
