@@ -38,8 +38,9 @@ class PriorInfo:
     suite: str = "metaworld"
     instructions: dict[str, str] = field(default_factory=dict)
     heldout_tasks: list[str] = field(default_factory=list)
-    score: str = "contrast"
+    score: str = "contrast"          # the ranking score (moto_rl.ranking.SCORES)
     contrast_weight: float = 1.0
+    reward_score: str = "contrast"   # MotoReward's score (moto_rl.reward.REWARD_SCORES)
     task_stats: dict[str, dict[str, float]] = field(default_factory=dict)
     checksums: dict[str, str] = field(default_factory=dict)
     recipe: dict[str, Any] = field(default_factory=dict)

@@ -9,8 +9,8 @@ Moto-GPT scores them in a sliding context window of at most ``W`` pairs (``W`` =
 * ``mode="conditional"``: ``raw_n = mean_j log p(token_j of pair n | context)``;
 * ``mode="joint"``: ``raw_n = mean over all 8m tokens of the window``.
 
-With ``score="contrast"`` (the default prior's choice) the same is computed without instruction
-and ``raw_n = c + w (c - u)``. All sub-envs are scored in one batched forward pass.
+With ``score="contrast"`` (the default prior's reward score) the same is computed without
+instruction and ``raw_n = c + w (c - u)``; ``score="pmi"`` gives ``c - u``. All sub-envs are scored in one batched forward pass.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from moto_rl.prior import MotoPrior
 
 logger = logging.getLogger(__name__)
 MODES = ("conditional", "joint")
-REWARD_SCORES = ("conditional", "contrast")
+REWARD_SCORES = ("conditional", "contrast", "pmi")
 
 
 @dataclass
@@ -54,7 +54,7 @@ class MotionScorer:
                  window: int | None = None):
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; allowed: {list(MODES)}")
-        score = score or ("contrast" if prior.info.score == "contrast" else "conditional")
+        score = score or prior.info.reward_score
         if score not in REWARD_SCORES:
             raise ValueError(f"unknown score {score!r}; allowed: {list(REWARD_SCORES)}")
         window = window or prior.steps
@@ -96,6 +96,8 @@ class MotionScorer:
                                               list(instructions) + [""] * b, mask.repeat(2, 1))
         cond = self._reduce(both[:b], mask, lengths)
         uncond = self._reduce(both[b:], mask, lengths)
+        if self.score_kind == "pmi":
+            return cond - uncond
         w = self.prior.info.contrast_weight
         return cond + w * (cond - uncond)
 

@@ -27,5 +27,6 @@ gpt:
   model: {act_pred: false, sequence_length: 8}
   train: {steps: 3000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false, max_minutes: 40}
   optim: {lr: 0.0005, warmup_steps: 200, weight_decay: 0.0001}
-score: contrast
+score: pmi             # ranking: measured best in benchmarks/RESULTS.md
+reward_score: contrast  # MotoReward
 contrast_weight: 1.0

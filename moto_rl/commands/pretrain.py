@@ -37,12 +37,20 @@ class PretrainConfig:
     collect: CollectConfig = field(default_factory=lambda: CollectConfig(progress=True))
     tokenizer: tokenizer_train.TokenizerTrainConfig = field(default_factory=tokenizer_train.TokenizerTrainConfig)
     gpt: gpt_train.GPTTrainConfig = field(default_factory=gpt_train.GPTTrainConfig)
-    score: str = "contrast"
+    score: str = field(default="pmi", metadata={"help": "the prior's ranking score"})
+    reward_score: str = field(default="contrast", metadata={"help": "the prior's MotoReward score"})
     contrast_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.suite not in ("metaworld", "dmc"):
             raise ValueError(f"unknown suite {self.suite!r}; allowed: ['metaworld', 'dmc']")
+        from moto_rl.ranking import SCORES
+        from moto_rl.reward import REWARD_SCORES
+
+        if self.score not in SCORES:
+            raise ValueError(f"unknown score {self.score!r}; allowed: {list(SCORES)}")
+        if self.reward_score not in REWARD_SCORES:
+            raise ValueError(f"unknown reward_score {self.reward_score!r}; allowed: {list(REWARD_SCORES)}")
         if self.stop_after not in STAGES:
             raise ValueError(f"unknown stage {self.stop_after!r}; allowed: {list(STAGES)}")
         for item in self.policy_plan:
@@ -133,7 +141,8 @@ def run(cfg: PretrainConfig) -> Path:
     info = PriorInfo(dt=cfg.tokenizer.dt, image_size=tok.config.image_size,
                      camera=cfg.collect.camera or ("corner" if cfg.suite == "metaworld" else "0"),
                      suite=cfg.suite, instructions={t: get_task(t).instruction for t in tasks},
-                     heldout_tasks=heldout, score=cfg.score, contrast_weight=cfg.contrast_weight,
+                     heldout_tasks=heldout, score=cfg.score, reward_score=cfg.reward_score,
+                     contrast_weight=cfg.contrast_weight,
                      recipe={"tasks": tasks, "policies": cfg.policies, "frame_step": cfg.collect.frame_step,
                              "tokenizer_steps": cfg.tokenizer.train.steps, "gpt_steps": cfg.gpt.train.steps})
     MotoPrior(tok, gpt, info).save_pretrained(pkg)
