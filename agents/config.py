@@ -16,7 +16,8 @@ BC_SCHEDULES = ("constant", "linear", "exp")
 
 @dataclass
 class ImitationConfig:
-    """The imitation term on demos: ``w(t) * (arm + gripper loss) + motion_weight * motion CE``.
+    """The imitation term on demos: ``w(t) * (arm + gripper loss) + motion_weight * motion CE``
+    (built from ``TrainConfig``'s ``bc_*``, ``motion_weight``, ``demos`` and ``demo_data`` flags).
 
     ``w`` starts at ``weight`` and follows ``schedule`` to ``final`` over ``decay_frames`` env
     frames (``exp``: geometric). ``weight = 0`` and ``motion_weight = 0`` turn it off (pure RL).
@@ -120,14 +121,21 @@ class TrainConfig:
     threads: int = field(default=0, metadata={"help": "torch threads; 0 = torch's default"})
     progress: bool = True
     finetune_steps: int = field(default=1500, metadata={"help": "co-fine-tuning steps when no --policy is given"})
-    bc: ImitationConfig = field(default_factory=ImitationConfig)
+    bc_weight: float = field(default=1.0, metadata={"help": "imitation (action) loss weight at the start; 0 with --bc-final 0 = pure RL"})
+    bc_final: float = field(default=0.1, metadata={"help": "imitation weight at the end of the decay"})
+    bc_schedule: str = field(default="linear", metadata={"help": "constant | linear | exp"})
+    bc_decay_frames: int = field(default=50_000, metadata={"help": "env frames over which the imitation weight decays"})
+    motion_weight: float = field(default=0.1, metadata={"help": "weight of the co-fine-tuning motion-token loss on demos"})
+    bc_batch_size: int = field(default=32, metadata={"help": "demo samples per imitation batch"})
+    demos: int = field(default=10, metadata={"help": "expert demos of the task (imitation and co-fine-tuning)"})
+    demo_data: str = field(default="data/demos", metadata={"help": "demo folder (missing demos are collected)"})
     ppo: PPOConfig = field(default_factory=PPOConfig)
     sac: SACConfig = field(default_factory=SACConfig)
 
     def __post_init__(self) -> None:
         from moto_rl.models.gpt.configuration import _as_config
 
-        self.bc = _as_config(self.bc, ImitationConfig, "bc")
+        self.imitation  # validates the bc_* fields
         self.ppo = _as_config(self.ppo, PPOConfig, "ppo")
         self.sac = _as_config(self.sac, SACConfig, "sac")
         if self.algo not in ALGOS:
@@ -149,6 +157,12 @@ class TrainConfig:
             if getattr(self, name) % fpb:
                 raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of the {self.algo} "
                                  f"frames_per_batch ({fpb})")
+
+    @property
+    def imitation(self) -> ImitationConfig:
+        return ImitationConfig(weight=self.bc_weight, final=self.bc_final, schedule=self.bc_schedule,
+                               decay_frames=self.bc_decay_frames, motion_weight=self.motion_weight,
+                               batch_size=self.bc_batch_size, demos=self.demos, data=self.demo_data)
 
     @property
     def frames_per_batch(self) -> int:

@@ -67,7 +67,7 @@ class RLRun:
         tenv = self.env.torchrl
         state_dim = tenv.observation_spec["observation"].shape[-1]
         self.actor = make_actor(policy, self.instruction, tenv.action_spec)
-        self.imitation = ImitationTerm(cfg.bc, clips, cfg.seed)
+        self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed)
         algo_cfg = cfg.ppo if cfg.algo == "ppo" else cfg.sac
         self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)
@@ -203,7 +203,7 @@ class RLRun:
         final = self.run_dir / "final"
         self.policy.save_pretrained(final)
         report = {"task": self.cfg.task, "algo": self.cfg.algo, "reward": self.cfg.reward, "frames": self.frames,
-                  "bc_weight": self.cfg.bc.weight, "evals": self.evals, "train": self.log_rows,
+                  "bc_weight": self.cfg.bc_weight, "evals": self.evals, "train": self.log_rows,
                   "pre_rl_success": self.evals[0]["success_rate"] if self.evals else None,
                   "final_success": self.evals[-1]["success_rate"] if self.evals else None}
         atomic_write_text(self.run_dir / "report.json", json.dumps(report, indent=2))

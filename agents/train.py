@@ -2,7 +2,7 @@
 
 Without ``--policy`` the command first co-fine-tunes one from the prior (``OUT/policy``, reused
 on a rerun), recording expert demos when the demo folder lacks them. The imitation term uses
-``--bc.demos`` demos of the task. ``--algo sb3-sac --reward env`` runs the stable-baselines3
+``--demos`` demos of the task. ``--algo sb3-sac --reward env`` runs the stable-baselines3
 SAC baseline on the simulator state instead (see :mod:`moto_rl.agents.sb3_baseline`).
 """
 from __future__ import annotations
@@ -29,7 +29,7 @@ def _policy_dir(cfg: TrainConfig, prior) -> Path:
     if (out / "final" / "model.safetensors").is_file():
         logger.info("reusing the co-fine-tuned policy in %s", out / "final")
         return out / "final"
-    ft = FinetuneConfig(task=cfg.task, demos=cfg.bc.demos, val_demos=0, data=cfg.bc.data, prior=cfg.prior,
+    ft = FinetuneConfig(task=cfg.task, demos=cfg.demos, val_demos=0, data=cfg.demo_data, prior=cfg.prior,
                         eval_episodes=0, max_steps=cfg.max_steps,
                         train=TrainerConfig(out=str(out), steps=cfg.finetune_steps, eval_every=cfg.finetune_steps,
                                             seed=cfg.seed, resume=True, progress=cfg.progress))
@@ -42,9 +42,9 @@ def demo_clips(cfg: TrainConfig, policy, prior):
     from moto_rl.policy import DemoClips
     from moto_rl.training.policy_train import select_demos, tokenize_demos
 
-    if not cfg.bc.active:
+    if not cfg.imitation.active:
         return None
-    eps = select_demos(cfg.bc.data, cfg.task, "expert", cfg.bc.demos)
+    eps = select_demos(cfg.demo_data, cfg.task, "expert", cfg.demos)
     ids = tokenize_demos(prior, eps) if policy.config.gpt.latent_motion_pred else None
     return DemoClips(eps, ids, policy.config.dt, 2 if policy.config.gpt.sequence_length >= 2 else 1,
                      policy.config.chunk_size)
@@ -62,8 +62,8 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
         return run_sb3_sac(cfg)
     prior = MotoPrior.from_pretrained(cfg.prior)
     frame_step = 2 if prior.dt % 2 == 0 else 1
-    if cfg.bc.active or not cfg.policy:
-        ensure_demos(cfg.bc.data, spec.name, "expert", cfg.bc.demos, prior.info.image_size, prior.info.camera,
+    if cfg.imitation.active or not cfg.policy:
+        ensure_demos(cfg.demo_data, spec.name, "expert", cfg.demos, prior.info.image_size, prior.info.camera,
                      frame_step, cfg.max_steps)
     policy = MotoPolicy.from_pretrained(_policy_dir(cfg, prior)).eval()
     if policy.config.image_size != prior.info.image_size or policy.config.dt != prior.dt:

@@ -72,7 +72,7 @@ def main() -> None:
                                         eval_every=args.eval_every, ckpt_every=args.eval_every,
                                         eval_episodes=args.eval_episodes, out=str(run_dir),
                                         resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
-                                        progress=False, bc={"data": args.data}))
+                                        progress=False, demo_data=args.data))
             reports.setdefault(algo, []).append(rep)
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
     plot(reports, out / "success_vs_frames.png", args.task)

@@ -8,13 +8,12 @@ eval_every: 5000
 eval_episodes: 10
 ckpt_every: 5000
 finetune_steps: 1500
-bc:
-  weight: 1.0
-  final: 0.1
-  schedule: linear
-  decay_frames: 50000
-  motion_weight: 0.1
-  demos: 10
+bc_weight: 1.0
+bc_final: 0.1
+bc_schedule: linear
+bc_decay_frames: 50000
+motion_weight: 0.1
+demos: 10
 ppo:
   frames_per_batch: 1000
   epochs: 4

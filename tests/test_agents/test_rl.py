@@ -29,7 +29,7 @@ def config(assets, out, algo="ppo", frames=32, **kw):
     base = dict(task="reach", algo=algo, reward="moto", policy=str(assets / "policy"), prior=str(assets / "prior"),
                 frames=frames, max_steps=8, eval_every=16, eval_episodes=1, ckpt_every=16, out=str(out),
                 progress=False, seed=3,
-                bc=ImitationConfig(demos=2, data=str(assets / "demos"), batch_size=4),
+                demos=2, demo_data=str(assets / "demos"), bc_batch_size=4,
                 ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2),
                 sac=SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames=16, batch_size=8))
     base.update(kw)
@@ -94,7 +94,7 @@ def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, monkeyp
 
 def test_pure_rl_and_env_reward(assets, tmp_path):
     report = run(config(assets, tmp_path / "pure", "ppo", frames=16, reward="env",
-                        bc=ImitationConfig(weight=0, final=0, motion_weight=0, data=str(assets / "demos"))))
+                        bc_weight=0, bc_final=0, motion_weight=0))
     assert "loss_imitation" not in report["train"][-1]
 
 
@@ -105,8 +105,8 @@ def test_cli_smoke(assets, tmp_path, capsys):
     assert main(["train", "--task", "reach", "--algo", "ppo", "--policy", str(assets / "policy"),
                  "--prior", str(assets / "prior"), "--frames", "200", "--max_steps", "20", "--eval_every", "200",
                  "--ckpt_every", "100", "--eval_episodes", "1", "--ppo.frames_per_batch", "100",
-                 "--ppo.minibatch_size", "50", "--ppo.epochs", "1", "--bc.demos", "2", "--bc.batch_size", "4",
-                 "--bc.data", str(assets / "demos"), "--out", str(out), "--progress", "false",
+                 "--ppo.minibatch_size", "50", "--ppo.epochs", "1", "--demos", "2", "--bc-batch-size", "4",
+                 "--demo-data", str(assets / "demos"), "--bc-weight", "0.5", "--out", str(out), "--progress", "false",
                  "--reward", "moto+success"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["frames"] == 200 and len(report["train"]) == 2
@@ -118,7 +118,8 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--reward", "likelihood"], "unknown reward 'likelihood'"),
     (["--algo", "sb3-sac"], "--reward env"),
     (["--max_steps", "300"], "multiple of max_steps"),
-    (["--bc.schedule", "cosine"], "unknown bc schedule 'cosine'"),
+    (["--bc-schedule", "cosine"], "unknown bc schedule 'cosine'"),
+    (["--bc-weight", "-1"], "bc weight must be >= 0"),
     (["--eval_every", "1500"], "multiple of the ppo frames_per_batch"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
