@@ -9,7 +9,9 @@ every run. Then, with the same frame budget, evaluation cadence and seeds:
 
 The pre-RL success is the starting policy's evaluation (first eval of the PPO runs). Runs resume
 when the benchmark is restarted (``moto-rl train --resume true``), finished ones are skipped. Ends
-with RESULT lines; the plot goes to ``OUT/success_vs_frames.png``.
+with RESULT lines (success at the budget: the last evaluation at or before ``--frames``, mean over
+seeds; ``moto_reward_success_at_budget`` is the better of PPO and SAC); the plot goes to
+``OUT/success_vs_frames_<frames>.png``.
 
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
         [--eval-every 5000] [--eval-episodes 10] [--threads 1]
@@ -75,16 +77,19 @@ def main() -> None:
                                         progress=False, demo_data=args.data))
             reports.setdefault(algo, []).append(rep)
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
-    plot(reports, out / "success_vs_frames.png", args.task)
+    # a run extended past this budget (a later, longer benchmark) is read at the budget
+    reports = {a: [dict(r, evals=[e for e in r["evals"] if e["frames"] <= args.frames]) for r in reps]
+               for a, reps in reports.items()}
+    plot(reports, out / f"success_vs_frames_{args.frames}.png", args.task)
     pre = [r["pre_rl_success"] for r in reports.get("ppo", []) + reports.get("sac", [])]
     print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
-    for algo, reps in reports.items():
+    at_budget = {a: float(np.mean([r["evals"][-1]["success_rate"] for r in reps])) for a, reps in reports.items()}
+    for algo, v in at_budget.items():
         name = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env"}[algo]
-        print(f"RESULT {name}_success_at_budget {np.mean([r['final_success'] for r in reps]):.3f}")
-    moto = [r["final_success"] for a in ("ppo", "sac") for r in reports.get(a, [])]
+        print(f"RESULT {name}_success_at_budget {v:.3f}")
+    moto = [v for a, v in at_budget.items() if a in ("ppo", "sac")]
     if moto:
-        best = max(np.mean([r["final_success"] for r in reports[a]]) for a in ("ppo", "sac") if a in reports)
-        print(f"RESULT moto_reward_success_at_budget {best:.3f}")
+        print(f"RESULT moto_reward_success_at_budget {max(moto):.3f}")
 
 
 def plot(reports: dict, path: Path, task: str) -> None:
