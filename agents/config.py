@@ -135,7 +135,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         from moto_rl.models.gpt.configuration import _as_config
 
-        self.imitation  # validates the bc_* fields
+        _ = self.imitation  # builds (and so validates) the imitation config from the bc_* fields
         self.ppo = _as_config(self.ppo, PPOConfig, "ppo")
         self.sac = _as_config(self.sac, SACConfig, "sac")
         if self.algo not in ALGOS:
