@@ -44,10 +44,12 @@ def main() -> None:
     ap.add_argument("--out", default="runs/bench_train")
     ap.add_argument("--model", default="moto-metaworld")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--report-only", action="store_true",
+                    help="train nothing: report the runs that reached the budget, name the others")
     args = ap.parse_args()
     out = Path(args.out)
     policy = args.policy
-    if not policy:
+    if not policy and not args.report_only:
         from moto_rl.envs.collect import ensure_demos
         from moto_rl.prior import MotoPrior
 
@@ -68,6 +70,9 @@ def main() -> None:
             rep_path = run_dir / "report.json"
             if rep_path.is_file() and json.loads(rep_path.read_text())["frames"] >= args.frames:
                 rep = json.loads(rep_path.read_text())
+            elif args.report_only:
+                print(f"{algo} seed {seed}: not at {args.frames} frames yet (left out)", flush=True)
+                continue
             else:
                 rep = train(TrainConfig(task=args.task, algo=algo, reward="env" if algo == "sb3-sac" else "moto",
                                         policy=policy, prior=args.model, frames=args.frames, seed=seed,
