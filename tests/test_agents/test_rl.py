@@ -141,3 +141,13 @@ def test_bc_schedules():
     exp = ImitationConfig(weight=1.0, final=0.01, schedule="exp", decay_frames=100)
     assert exp.weight_at(50) == pytest.approx(0.1)
     assert ImitationConfig(schedule="constant").weight_at(10**6) == 1.0
+
+
+def test_without_policy_it_cofinetunes_one_first(assets, tmp_path):
+    """The headline path: no --policy -> demos -> co-fine-tuning into OUT/policy -> RL."""
+    out = tmp_path / "fresh"
+    report = run(config(assets, out, "ppo", frames=16, policy="", finetune_steps=3))
+    assert (out / "policy" / "final" / "model.safetensors").is_file()
+    assert report["frames"] == 16 and report["pre_rl_success"] is not None
+    again = run(config(assets, tmp_path / "fresh2", "ppo", frames=16, policy="", finetune_steps=3))
+    assert again["train"] == report["train"]  # same seed, same co-fine-tuned start, same run
