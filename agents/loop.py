@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import random
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 from tqdm import tqdm
 
 from moto_rl.agents.config import TrainConfig
@@ -27,13 +26,14 @@ from moto_rl.agents.environment import TrainEnv
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_actor
 from moto_rl.agents.ppo import PPO
+from moto_rl.agents.report import eval_row, write_report
 from moto_rl.agents.sac import SAC
 from moto_rl.envs.evaluate import evaluate_policy
 from moto_rl.envs.registry import get_task
-from moto_rl.models.pretrained import load_state_dict_strict
 from moto_rl.policy import DemoClips, MotoPolicy
-from moto_rl.training.checkpoint import latest_checkpoint, load_state, rng_state, save_checkpoint, set_rng_state
-from moto_rl.utils.io import atomic_write_text
+from moto_rl.training.checkpoint import (latest_checkpoint, load_model_weights, load_state, refuse_to_overwrite,
+                                         rng_state, save_checkpoint, set_rng_state)
+from moto_rl.training.run_log import RunLogger
 
 logger = logging.getLogger(__name__)
 ALGORITHMS = {"ppo": PPO, "sac": SAC}
@@ -74,8 +74,7 @@ class RLRun:
         self.frames = 0
         self.evals: list[dict[str, Any]] = []
         self.log_rows: list[dict[str, Any]] = []
-        self._writer = None
-        self._wandb = None
+        self._logger: RunLogger | None = None
 
     # ------------------------------------------------------------------ state
     def _state(self) -> dict[str, Any]:
@@ -96,8 +95,7 @@ class RLRun:
             logger.info("no checkpoint in %s: starting from scratch", self.run_dir)
             return False
         state = load_state(ckpt)
-        load_state_dict_strict(self.policy, load_file(str(ckpt / "model" / "model.safetensors")),
-                               source=str(ckpt), skip_prefixes=self.policy._skip_prefixes())
+        load_model_weights(self.policy, ckpt)
         for k, m in self.algo.modules.items():
             m.load_state_dict(state["modules"][k], strict=False)
         for k, o in self.algo.optimizers.items():
@@ -112,32 +110,15 @@ class RLRun:
         return True
 
     # ------------------------------------------------------------------ logging
-    def _open_loggers(self) -> None:
-        from torch.utils.tensorboard import SummaryWriter
-
-        self._writer = SummaryWriter(str(self.run_dir / "tb"))
-        if self.cfg.wandb:
-            import wandb
-
-            os.environ.setdefault("WANDB_MODE", "offline")
-            from dataclasses import asdict
-
-            self._wandb = wandb.init(project="moto_rl", dir=str(self.run_dir), config=asdict(self.cfg),
-                                     resume="allow", id=self.run_dir.name)
-
     def log(self, metrics: dict[str, float]) -> None:
-        for k, v in metrics.items():
-            self._writer.add_scalar(k, v, self.frames)
-        if self._wandb is not None:
-            self._wandb.log(metrics, step=self.frames)
+        self._logger.log(metrics, self.frames)
 
     def evaluate(self) -> dict[str, Any]:
         cfg = self.cfg
         res = evaluate_policy(self.policy, cfg.task, cfg.eval_episodes, seed=cfg.eval_seed,
                               max_steps=cfg.max_steps, execute_steps=1, mode="readout",
                               instruction=self.instruction)
-        row = {"frames": self.frames, "success_rate": res.success_rate, "mean_length": res.mean_length,
-               "env_return": float(np.mean(res.returns))}
+        row = eval_row(self.frames, res)
         self.evals.append(row)
         self.log({f"eval/{k}": v for k, v in row.items() if k != "frames"})
         logger.info("eval @ %d frames: success %.2f, length %.1f", self.frames, row["success_rate"],
@@ -155,12 +136,11 @@ class RLRun:
         self._rng = None
         if cfg.resume:
             self.resume()
-        elif latest_checkpoint(self.run_dir) is not None:
-            raise ValueError(f"{self.run_dir} already holds checkpoints: pass --resume true to continue "
-                             f"or choose another --out")
+        else:
+            refuse_to_overwrite(self.run_dir)
         if self._rng is None:
             seed_everything(cfg.seed)
-        self._open_loggers()
+        self._logger = RunLogger(self.run_dir, cfg.wandb, asdict(cfg))
         self.policy.eval()  # no dropout: the log-probs of collection and update must agree
         if not self.evals and cfg.eval_episodes:
             self.evaluate()  # the pre-RL policy
@@ -194,40 +174,10 @@ class RLRun:
         finally:
             bar.close()
             collector.shutdown()
-            self._writer.close()
-            if self._wandb is not None:
-                self._wandb.finish()
+            self._logger.close()
         return self.report()
 
     def report(self) -> dict[str, Any]:
         final = self.run_dir / "final"
         self.policy.save_pretrained(final)
-        report = {"task": self.cfg.task, "algo": self.cfg.algo, "reward": self.cfg.reward, "frames": self.frames,
-                  "bc_weight": self.cfg.bc_weight, "evals": self.evals, "train": self.log_rows,
-                  "pre_rl_success": self.evals[0]["success_rate"] if self.evals else None,
-                  "final_success": self.evals[-1]["success_rate"] if self.evals else None}
-        atomic_write_text(self.run_dir / "report.json", json.dumps(report, indent=2))
-        plot_success(report, self.run_dir / "success.png")
-        return report
-
-
-def plot_success(report: dict[str, Any], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    if report["evals"]:
-        ax.plot([e["frames"] for e in report["evals"]], [e["success_rate"] for e in report["evals"]], "o-",
-                label="eval (deterministic)")
-    train = [r for r in report["train"] if "success_rate" in r]
-    if train:
-        ax.plot([r["frames"] for r in train], [r["success_rate"] for r in train], ".", alpha=0.5,
-                label="rollouts (stochastic)")
-    ax.set(xlabel="env frames", ylabel="success rate", ylim=(-0.05, 1.05),
-           title=f"{report['algo']} {report['task']} ({report['reward']} reward)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+        return write_report(self.cfg, self.frames, self.evals, self.log_rows, self.cfg.bc_weight)

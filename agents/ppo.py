@@ -9,7 +9,7 @@ from torchrl.objectives.value import GAE
 from moto_rl.agents.config import PPOConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_value
-from moto_rl.agents.updates import optimizer_step, trainable
+from moto_rl.agents.updates import MeanMetrics, step_with_imitation, trainable
 
 
 class PPO:
@@ -32,23 +32,16 @@ class PPO:
         with torch.no_grad():
             self.advantage(batch)
         data = batch.reshape(-1)
-        sums: dict[str, float] = {}
-        n_mb = 0
+        means = MeanMetrics()
         for _ in range(cfg.epochs):
             perm = torch.randperm(data.shape[0])
             for s in range(0, data.shape[0], cfg.minibatch_size):
                 out = self.loss(data[perm[s:s + cfg.minibatch_size]])
                 terms = {k: out[k] for k in ("loss_objective", "loss_critic", "loss_entropy")}
-                il, il_metrics = self.imitation.loss(self.policy, frames)
-                if il is not None:
-                    terms["loss_imitation"] = il
-                total = sum(terms.values())
-                gnorm = optimizer_step(list(self.optimizers.values()), total, cfg.max_grad_norm)
-                for k, v in {**{k: v.item() for k, v in terms.items()}, **il_metrics, "grad_norm": gnorm,
-                             "entropy": float(out["entropy"]) if "entropy" in out.keys() else 0.0}.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                n_mb += 1
-        return {k: v / n_mb for k, v in sums.items()}
+                metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
+                                              list(self.optimizers.values()), cfg.max_grad_norm)
+                means.add({**metrics, "entropy": float(out["entropy"]) if "entropy" in out.keys() else 0.0})
+        return means.means()
 
     def extra_save(self, folder) -> None:
         pass

@@ -12,7 +12,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from moto_rl.agents.config import SACConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
-from moto_rl.agents.updates import optimizer_step, trainable
+from moto_rl.agents.updates import MeanMetrics, step_with_imitation, trainable
 
 STORED_KEYS = ("pixels", "observation", "action", ("next", "pixels"), ("next", "observation"),
                ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
@@ -43,22 +43,15 @@ class SAC:
         self.buffer.extend(batch.reshape(-1).select(*STORED_KEYS))
         if len(self.buffer) < cfg.warmup_frames:
             return {"buffer": float(len(self.buffer))}
-        sums: dict[str, float] = {}
+        means = MeanMetrics()
         for _ in range(cfg.updates_per_batch):
             out = self.loss(self.buffer.sample())
             terms = {k: out[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha")}
-            il, il_metrics = self.imitation.loss(self.policy, frames)
-            if il is not None:
-                terms["loss_imitation"] = il
-            total = sum(terms.values())
-            gnorm = optimizer_step(list(self.optimizers.values()), total, cfg.max_grad_norm)
+            metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
+                                          list(self.optimizers.values()), cfg.max_grad_norm)
             self.target.step()
-            for k, v in {**{k: v.item() for k, v in terms.items()}, **il_metrics, "grad_norm": gnorm,
-                         "alpha": float(out["alpha"]), "entropy": float(out["entropy"])}.items():
-                sums[k] = sums.get(k, 0.0) + v
-        metrics = {k: v / cfg.updates_per_batch for k, v in sums.items()}
-        metrics["buffer"] = float(len(self.buffer))
-        return metrics
+            means.add({**metrics, "alpha": float(out["alpha"]), "entropy": float(out["entropy"])})
+        return {**means.means(), "buffer": float(len(self.buffer))}
 
     def extra_save(self, folder: Path) -> None:
         self.buffer.dumps(str(Path(folder) / "replay"))

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,10 +20,11 @@ import torch
 
 from moto_rl.agents.config import TrainConfig
 from moto_rl.agents.environment import FrameSeededResets
+from moto_rl.agents.report import eval_row, write_report
 from moto_rl.envs import make
 from moto_rl.envs.evaluate import evaluate_policy
-from moto_rl.training.checkpoint import latest_checkpoint, load_state, rng_state, save_checkpoint, set_rng_state
-from moto_rl.utils.io import atomic_write_text
+from moto_rl.training.checkpoint import (latest_checkpoint, load_state, refuse_to_overwrite, rng_state,
+                                         save_checkpoint, set_rng_state)
 
 logger = logging.getLogger(__name__)
 BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
@@ -114,16 +113,15 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
         seeded.frames = frames
         set_rng_state(st["rng"])
         logger.info("resumed the sb3-sac baseline from %s at %d frames", ckpt, frames)
-    elif ckpt is not None:
-        raise ValueError(f"{run_dir} already holds checkpoints: pass --resume true to continue or choose another --out")
+    else:
+        refuse_to_overwrite(run_dir)
 
     def evaluate() -> None:
         if not cfg.eval_episodes:
             return
         res = evaluate_policy(SB3Actor(model, 64, "corner"), cfg.task, cfg.eval_episodes, seed=cfg.eval_seed,
                               max_steps=cfg.max_steps, obs_key="state")
-        evals.append({"frames": frames, "success_rate": res.success_rate, "mean_length": res.mean_length,
-                      "env_return": float(np.mean(res.returns))})
+        evals.append(eval_row(frames, res))
         logger.info("sb3-sac eval @ %d frames: success %.2f", frames, res.success_rate)
 
     if not evals:
@@ -141,13 +139,7 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
             save_checkpoint(run_dir, frames, _Checkpointable(model), _state(model, frames, evals),
                             keep=cfg.keep_checkpoints, extra=lambda folder: _save_buffer(model, folder))
     seeded.close()
-    report = {"task": cfg.task, "algo": cfg.algo, "reward": cfg.reward, "frames": frames, "evals": evals, "train": [],
-              "bc_weight": 0.0, "pre_rl_success": evals[0]["success_rate"] if evals else None,
-              "final_success": evals[-1]["success_rate"] if evals else None}
-    atomic_write_text(run_dir / "report.json", json.dumps(report, indent=2))
-    from moto_rl.agents.loop import plot_success
-
-    plot_success(report, run_dir / "success.png")
+    report = write_report(cfg, frames, evals, [], bc_weight=0.0)
     print(f"sb3-sac {cfg.task}: success {report['pre_rl_success']} at start -> {report['final_success']} after "
           f"{frames} frames ({run_dir / 'report.json'})")
     return report

@@ -28,3 +28,29 @@ def optimizer_step(optimizers: list[torch.optim.Optimizer], loss: torch.Tensor, 
     for opt in optimizers:
         opt.step()
     return max(norms) if norms else 0.0
+
+
+def step_with_imitation(terms: dict[str, torch.Tensor], imitation, policy: nn.Module, frames: int,
+                        optimizers: list[torch.optim.Optimizer], max_grad_norm: float) -> dict[str, float]:
+    """One optimizer step on the RL loss ``terms`` plus the imitation term -> this step's metrics."""
+    il, il_metrics = imitation.loss(policy, frames)
+    if il is not None:
+        terms = {**terms, "loss_imitation": il}
+    gnorm = optimizer_step(optimizers, sum(terms.values()), max_grad_norm)
+    return {**{k: v.item() for k, v in terms.items()}, **il_metrics, "grad_norm": gnorm}
+
+
+class MeanMetrics:
+    """Averages the metrics of the update steps of one batch."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = {}
+        self.count = 0
+
+    def add(self, metrics: dict[str, float]) -> None:
+        for k, v in metrics.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v
+        self.count += 1
+
+    def means(self) -> dict[str, float]:
+        return {k: v / self.count for k, v in self.sums.items()}

@@ -32,9 +32,13 @@ class EvalResult:
     def mean_length(self) -> float:
         return float(np.mean(self.lengths)) if self.lengths else 0.0
 
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns)) if self.returns else 0.0
+
     def summary(self) -> dict:
         return {"task": self.task, "episodes": len(self.successes), "success_rate": self.success_rate,
-                "mean_length": self.mean_length, "mean_return": float(np.mean(self.returns)) if self.returns else 0.0,
+                "mean_length": self.mean_length, "mean_return": self.mean_return,
                 "successes": self.successes, "lengths": self.lengths}
 
 

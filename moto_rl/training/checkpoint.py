@@ -73,3 +73,21 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
 def load_state(ckpt: Path) -> dict[str, Any]:
     return torch.load(ckpt / "state.pt", map_location="cpu", weights_only=True)
+
+
+def refuse_to_overwrite(run_dir: Path) -> None:
+    """A fresh run must not write over another run's checkpoints."""
+    if latest_checkpoint(run_dir) is not None:
+        raise ValueError(f"{run_dir} already holds checkpoints: pass --resume true to continue "
+                         f"or choose another --out")
+
+
+def load_model_weights(model, ckpt: Path) -> None:
+    """Load ``ckpt/model`` (written by ``save_pretrained``) into ``model``, strictly."""
+    from safetensors.torch import load_file
+
+    from moto_rl.models.pretrained import load_state_dict_strict
+
+    load_state_dict_strict(model, load_file(str(ckpt / "model" / "model.safetensors")),
+                           source=str(ckpt), skip_prefixes=model._skip_prefixes())
+

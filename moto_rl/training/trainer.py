@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,9 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from moto_rl.training.checkpoint import latest_checkpoint, load_state, rng_state, save_checkpoint, set_rng_state
+from moto_rl.training.checkpoint import (latest_checkpoint, load_model_weights, load_state, refuse_to_overwrite,
+                                         rng_state, save_checkpoint, set_rng_state)
+from moto_rl.training.run_log import RunLogger
 from moto_rl.utils.io import atomic_write_text
 
 logger = logging.getLogger(__name__)
@@ -100,26 +101,11 @@ class Trainer:
             self.optimizer, lambda s: lr_factor(s, cfg.steps, optim.warmup_steps, optim.min_lr_ratio))
         self.step = 0
         self.history: list[dict[str, Any]] = []
-        self._writer = None
-        self._wandb = None
+        self._logger: RunLogger | None = None
 
     # --------------------------------------------------------------- logging
-    def _open_loggers(self) -> None:
-        from torch.utils.tensorboard import SummaryWriter
-
-        self._writer = SummaryWriter(str(self.run_dir / "tb"))
-        if self.cfg.wandb:
-            import wandb
-
-            os.environ.setdefault("WANDB_MODE", "offline")
-            self._wandb = wandb.init(project="moto_rl", dir=str(self.run_dir), config=self.run_config,
-                                     resume="allow", id=self.run_dir.name.replace("/", "_"))
-
     def log(self, metrics: dict[str, float], step: int) -> None:
-        for k, v in metrics.items():
-            self._writer.add_scalar(k, v, step)
-        if self._wandb is not None:
-            self._wandb.log(metrics, step=step)
+        self._logger.log(metrics, step)
 
     # --------------------------------------------------------------- state
     def _state(self) -> dict[str, Any]:
@@ -135,13 +121,8 @@ class Trainer:
         if ckpt is None:
             logger.info("no checkpoint in %s: starting from scratch", self.run_dir)
             return False
-        from safetensors.torch import load_file
-
-        from moto_rl.models.pretrained import load_state_dict_strict
-
         state = load_state(ckpt)
-        load_state_dict_strict(self.model, load_file(str(ckpt / "model" / "model.safetensors")),
-                               source=str(ckpt), skip_prefixes=self.model._skip_prefixes())
+        load_model_weights(self.model, ckpt)
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         set_rng_state(state["rng"])
@@ -159,10 +140,9 @@ class Trainer:
         atomic_write_text(self.run_dir / "config.json", json.dumps(self.run_config, indent=2, default=str))
         if cfg.resume:
             self.try_resume()
-        elif latest_checkpoint(self.run_dir) is not None:
-            raise ValueError(f"{self.run_dir} already holds checkpoints: pass --resume true to continue "
-                             f"or choose another --out")
-        self._open_loggers()
+        else:
+            refuse_to_overwrite(self.run_dir)
+        self._logger = RunLogger(self.run_dir, cfg.wandb, self.run_config)
         t_start = time.time()
         bar = tqdm(total=cfg.steps, initial=self.step, desc="train", disable=not cfg.progress, dynamic_ncols=True)
         self.model.train()
@@ -198,9 +178,7 @@ class Trainer:
                     break
         finally:
             bar.close()
-            self._writer.close()
-            if self._wandb is not None:
-                self._wandb.finish()
+            self._logger.close()
         report = {"step": self.step, "finished": self.step >= cfg.steps, "history": self.history,
                   "final": self.history[-1] if self.history else {}}
         atomic_write_text(self.run_dir / "report.json", json.dumps(report, indent=2))
