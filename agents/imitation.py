@@ -27,14 +27,8 @@ class ImitationTerm:
         if self.clips is None or (w == 0 and mw == 0):
             return None, {"bc_weight": w}
         idx = torch.randint(0, len(self.clips), (self.cfg.batch_size,), generator=self.generator).tolist()
-        b = self.clips.get(idx)
-        lang, lang_mask = policy._lang(b["instructions"])
-        gpt, dev = policy.gpt, policy.device
-        kw = dict(latent_motion_ids=b["ids"].to(dev), latent_mask=b["latent_mask"].to(dev)) \
-            if gpt.config.latent_motion_pred else {}
-        out = gpt(first_frames=b["frames"].to(dev), lang_features=lang, lang_mask=lang_mask,
-                  actions=b["actions"].to(dev), action_mask=b["action_mask"].to(dev), generator=self.generator, **kw)
-        c = gpt.config
+        out = policy.demo_forward(self.clips.get(idx), self.generator)
+        c = policy.gpt.config
         action = c.arm_loss_weight * out.loss_arm + c.gripper_loss_weight * out.loss_gripper
         total = w * action
         metrics = {"bc_weight": w, "bc_action": action.item()}

@@ -21,7 +21,7 @@ class MotoActorNet(nn.Module):
     def __init__(self, policy: MotoPolicy, instruction: str):
         super().__init__()
         self.policy, self.instruction = policy, instruction
-        policy._lang([instruction])  # load the text encoder and cache the instruction now
+        policy.lang_features([instruction])  # load the text encoder and cache the instruction now
 
     def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         lead = pixels.shape[:-3]

@@ -16,10 +16,15 @@ from moto_rl.envs.collect import ensure_demos
 from moto_rl.envs.registry import get_task
 
 logger = logging.getLogger(__name__)
-__all__ = ["TrainConfig", "run"]
+__all__ = ["TrainConfig", "prepare_policy", "run"]
 
 
-def _policy_dir(cfg: TrainConfig, prior) -> Path:
+def prepare_policy(cfg: TrainConfig, prior) -> Path:
+    """Record the demos the run needs, and co-fine-tune a starting policy when ``cfg.policy`` is
+    empty (into ``OUT/policy``, reused on a rerun). Returns the policy folder."""
+    if cfg.imitation.active or not cfg.policy:
+        ensure_demos(cfg.demo_data, get_task(cfg.task).name, "expert", cfg.demos, prior.info.image_size,
+                     prior.info.camera, prior.dt, cfg.max_steps)
     if cfg.policy:
         return Path(cfg.policy)
     from moto_rl.training.policy_train import FinetuneConfig, train_policy
@@ -32,7 +37,8 @@ def _policy_dir(cfg: TrainConfig, prior) -> Path:
     ft = FinetuneConfig(task=cfg.task, demos=cfg.demos, val_demos=0, data=cfg.demo_data, prior=cfg.prior,
                         eval_episodes=0, max_steps=cfg.max_steps,
                         train=TrainerConfig(out=str(out), steps=cfg.finetune_steps, eval_every=cfg.finetune_steps,
-                                            seed=cfg.seed, resume=True, progress=cfg.progress))
+                                            seed=cfg.seed, resume=True, threads=cfg.threads,
+                                            progress=cfg.progress))
     logger.info("no --policy given: co-fine-tuning one first (%d steps) into %s", cfg.finetune_steps, out)
     train_policy(ft, prior)
     return out / "final"
@@ -40,12 +46,13 @@ def _policy_dir(cfg: TrainConfig, prior) -> Path:
 
 def demo_clips(cfg: TrainConfig, policy, prior):
     from moto_rl.policy import DemoClips
-    from moto_rl.training.policy_train import select_demos, tokenize_demos
+    from moto_rl.training.gpt_train import tokenize_episodes
+    from moto_rl.training.policy_train import select_demos
 
     if not cfg.imitation.active:
         return None
     eps = select_demos(cfg.demo_data, cfg.task, "expert", cfg.demos)
-    ids = tokenize_demos(prior, eps) if policy.config.gpt.latent_motion_pred else None
+    ids = tokenize_episodes(prior.tokenizer, eps, prior.dt) if policy.config.gpt.latent_motion_pred else None
     return DemoClips(eps, ids, policy.config.dt, 2 if policy.config.gpt.sequence_length >= 2 else 1,
                      policy.config.chunk_size)
 
@@ -55,17 +62,13 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
     from moto_rl.policy import MotoPolicy
     from moto_rl.prior import MotoPrior
 
-    spec = get_task(cfg.task)  # unknown task: clear error first
+    get_task(cfg.task)  # unknown task: clear error first
     if cfg.algo == "sb3-sac":
         from moto_rl.agents.sb3_baseline import run_sb3_sac
 
         return run_sb3_sac(cfg)
     prior = MotoPrior.from_pretrained(cfg.prior)
-    frame_step = 2 if prior.dt % 2 == 0 else 1
-    if cfg.imitation.active or not cfg.policy:
-        ensure_demos(cfg.demo_data, spec.name, "expert", cfg.demos, prior.info.image_size, prior.info.camera,
-                     frame_step, cfg.max_steps)
-    policy = MotoPolicy.from_pretrained(_policy_dir(cfg, prior)).eval()
+    policy = MotoPolicy.from_pretrained(prepare_policy(cfg, prior)).eval()
     if policy.config.image_size != prior.info.image_size or policy.config.dt != prior.dt:
         raise ValueError(f"the policy reads {policy.config.image_size}px frames at dt={policy.config.dt} but the "
                          f"prior {cfg.prior} uses {prior.info.image_size}px at dt={prior.dt}")

@@ -25,9 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.agents import TrainConfig
+from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
-from moto_rl.training.policy_train import FinetuneConfig, train_policy
-from moto_rl.training.trainer import TrainerConfig
 
 
 def main() -> None:
@@ -49,20 +48,12 @@ def main() -> None:
     args = ap.parse_args()
     out = Path(args.out)
     policy = args.policy
-    if not policy and not args.report_only:
-        from moto_rl.envs.collect import ensure_demos
+    if not policy and not args.report_only:  # the default recipe's co-fine-tuned start, shared by every run
         from moto_rl.prior import MotoPrior
 
-        prior = MotoPrior.from_pretrained(args.model)
-        ensure_demos(args.data, args.task, "expert", 10, prior.info.image_size, prior.info.camera, 2, 200)
-        pdir = out / "policy"
-        if not (pdir / "final" / "model.safetensors").is_file():
-            train_policy(FinetuneConfig(task=args.task, demos=10, val_demos=0, data=args.data, prior=args.model,
-                                        eval_episodes=0,
-                                        train=TrainerConfig(out=str(pdir), steps=args.finetune_steps,
-                                                            eval_every=args.finetune_steps, resume=True,
-                                                            threads=args.threads, progress=False)), prior)
-        policy = str(pdir / "final")
+        start = TrainConfig(task=args.task, prior=args.model, demo_data=args.data, finetune_steps=args.finetune_steps,
+                            out=str(out), threads=args.threads, progress=False)
+        policy = str(prepare_policy(start, MotoPrior.from_pretrained(args.model)))
     reports: dict[str, list[dict]] = {}
     for algo in args.algos.split(","):
         for seed in [int(s) for s in args.seeds.split(",")]:

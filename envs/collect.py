@@ -145,13 +145,19 @@ def _successful(data: str, task: str, policy: str) -> int:
 
 
 def ensure_demos(data: str, task: str, policy: str, needed: int, image_size: int, camera: str,
-                 frame_step: int, max_steps: int) -> None:
-    """Record ``policy`` episodes of ``task`` into ``data`` until ``needed`` of them succeeded."""
+                 dt: int, max_steps: int) -> None:
+    """Record ``policy`` episodes of ``task`` into ``data`` until ``needed`` of them succeeded.
+
+    Frames are stored every 2 env steps when that divides the prior's ``dt``, else every step.
+    """
+    frame_step = 2 if dt % 2 == 0 else 1
     episodes = needed
-    while _successful(data, task, policy) < needed:
+    have = _successful(data, task, policy)
+    while have < needed:
         if episodes > 4 * needed + 10:
-            raise RuntimeError(f"the {policy} policy of {task} succeeded in only "
-                               f"{_successful(data, task, policy)} of {episodes} episodes; need {needed}")
+            raise RuntimeError(f"the {policy} policy of {task} succeeded in only {have} of {episodes} "
+                               f"episodes; need {needed}")
         run(CollectConfig(task=task, episodes=episodes, policy=policy, out=data, image_size=image_size,
                           camera=camera, frame_step=frame_step, max_steps=max_steps, progress=True))
-        episodes += needed - _successful(data, task, policy) + 1
+        have = _successful(data, task, policy)
+        episodes += needed - have + 1

@@ -8,7 +8,6 @@ to ``OUT/eval.json`` and ``OUT/eval_<task>.gif``.
 from __future__ import annotations
 
 import json
-import logging
 from pathlib import Path
 
 from moto_rl.commands.eval_policy import save_eval
@@ -17,7 +16,6 @@ from moto_rl.envs.evaluate import evaluate_policy
 from moto_rl.envs.registry import get_task
 from moto_rl.training.policy_train import FinetuneConfig, train_policy
 
-logger = logging.getLogger(__name__)
 __all__ = ["FinetuneConfig", "run"]
 
 
@@ -27,10 +25,9 @@ def run(cfg: FinetuneConfig) -> dict:
     for task in cfg.tasks:
         get_task(task)  # unknown task: clear error before anything runs
     prior = MotoPrior.from_pretrained(cfg.prior)
-    frame_step = 2 if prior.dt % 2 == 0 else 1
     for task in cfg.tasks:
         ensure_demos(cfg.data, task, cfg.demo_policy, cfg.demos + cfg.val_demos, prior.info.image_size,
-                     prior.info.camera, frame_step, cfg.max_steps)
+                     prior.info.camera, prior.dt, cfg.max_steps)
     policy = train_policy(cfg, prior)
     out = Path(cfg.train.out)
     results = {}

@@ -95,7 +95,7 @@ class MotoPolicy(nn.Module, PretrainedMixin):
         return cls(PolicyConfig(gpt=MotoGPTConfig(**g), dt=dt, tasks=dict(tasks or {}), **config))
 
     # ------------------------------------------------------------------ inputs
-    def _lang(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+    def lang_features(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Instruction features, cached per distinct string (RL asks for the same one every step)."""
         if not isinstance(instructions, (list, tuple)) or not all(isinstance(s, str) for s in instructions):
             raise ValueError(f"instructions must be a list of strings, got {type(instructions).__name__}")
@@ -115,6 +115,19 @@ class MotoPolicy(nn.Module, PretrainedMixin):
             feats[i, :len(f)], mask[i, :len(m)] = f, m
         return feats, mask
 
+    def demo_forward(self, batch: dict, generator: torch.Generator | None = None,
+                     mask_probability: float | None = None):
+        """The co-fine-tuning pass (Eq. 3) on a :class:`~moto_rl.policy.DemoClips` batch ->
+        ``MotoGPTOutput`` with the motion, arm and gripper losses (motion only when the policy
+        has motion tokens)."""
+        lang, lang_mask = self.lang_features(batch["instructions"])
+        dev = self.device
+        kw = dict(latent_motion_ids=batch["ids"].to(dev), latent_mask=batch["latent_mask"].to(dev)) \
+            if self.config.gpt.latent_motion_pred else {}
+        return self.gpt(first_frames=batch["frames"].to(dev), lang_features=lang, lang_mask=lang_mask,
+                        actions=batch["actions"].to(dev), action_mask=batch["action_mask"].to(dev),
+                        mask_probability=mask_probability, generator=generator, **kw)
+
     def check_frames(self, frames: Frames) -> Frames:
         s = self.config.image_size
         shape, dtype = tuple(frames.shape), frames.dtype
@@ -133,7 +146,7 @@ class MotoPolicy(nn.Module, PretrainedMixin):
         frames = self.check_frames(frames)
         if len(instructions) != frames.shape[0]:
             raise ValueError(f"{len(instructions)} instructions for {frames.shape[0]} frames")
-        lang, lang_mask = self._lang(list(instructions))
+        lang, lang_mask = self.lang_features(list(instructions))
         pixels_kw = dict(first_frames=frames, lang_features=lang, lang_mask=lang_mask)
         ids = None
         if mode == "generate":

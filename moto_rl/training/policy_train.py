@@ -16,11 +16,11 @@ import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from moto_rl.data.format import Episode, EpisodeError, iter_episode_paths, read_episode
 from moto_rl.policy import ACTION_MODES, DemoClips, MotoPolicy
+from moto_rl.training.gpt_train import tokenize_episodes
 from moto_rl.training.trainer import OptimConfig, Trainer, TrainerConfig
 from moto_rl.utils.device import resolve_device
 from moto_rl.utils.io import atomic_write_text
@@ -95,13 +95,6 @@ def select_demos(data: str | Path, task: str, policy: str, n: int, skip: int = 0
     return good[skip:skip + n]
 
 
-@torch.no_grad()
-def tokenize_demos(prior, episodes: list[Episode]) -> list[np.ndarray]:
-    from moto_rl.training.gpt_train import tokenize_episode
-
-    return [tokenize_episode(prior.tokenizer, ep, prior.dt) for ep in episodes]
-
-
 def build_policy(cfg: FinetuneConfig, instructions: dict[str, str], act_dim: int, prior=None) -> MotoPolicy:
     weights = dict(motion_loss_weight=cfg.motion_loss_weight, arm_loss_weight=cfg.arm_loss_weight,
                    gripper_loss_weight=cfg.gripper_loss_weight,
@@ -126,16 +119,6 @@ class PolicyTask:
     def __init__(self, cfg: FinetuneConfig, train: DemoClips, val: DemoClips | None, device: torch.device):
         self.cfg, self.train, self.val, self.device = cfg, train, val, device
 
-    def _forward(self, policy: MotoPolicy, b: dict, generator: torch.Generator | None,
-                 mask_probability: float | None = None):
-        lang, lang_mask = policy._lang(b["instructions"])
-        gpt = policy.gpt
-        kw = dict(latent_motion_ids=b["ids"].to(self.device), latent_mask=b["latent_mask"].to(self.device)) \
-            if gpt.config.latent_motion_pred else {}
-        return gpt(first_frames=b["frames"].to(self.device), lang_features=lang, lang_mask=lang_mask,
-                   actions=b["actions"].to(self.device), action_mask=b["action_mask"].to(self.device),
-                   mask_probability=mask_probability, generator=generator, **kw)
-
     def batch(self, step: int, generator: torch.Generator) -> dict:
         idx = torch.randint(0, len(self.train), (self.cfg.train.batch_size,), generator=generator).tolist()
         b = self.train.get(idx)
@@ -143,7 +126,7 @@ class PolicyTask:
         return b
 
     def loss(self, policy: MotoPolicy, b: dict):
-        out = self._forward(policy, b, b["generator"])
+        out = policy.demo_forward(b, b["generator"])
         metrics = {"arm": out.loss_arm.item(), "gripper": out.loss_gripper.item()}
         if out.loss_motion is not None:
             metrics["motion_ce"] = out.loss_motion.item()
@@ -161,7 +144,7 @@ class PolicyTask:
         sums: dict[str, float] = {}
         for s in range(0, n, 64):
             b = clips.get(idx[s:s + 64])
-            out = self._forward(policy, b, None, mask_probability=1.0)  # read-out: no motion tokens seen
+            out = policy.demo_forward(b, mask_probability=1.0)  # read-out: no motion tokens seen
             pred = torch.cat([out.arm_action_preds, out.gripper_action_preds], -1)[:, 0]
             want, m = b["actions"][:, 0].to(self.device), b["action_mask"][:, 0].to(self.device)
             err = ((pred.clamp(-1, 1) - want).abs().mean(-1) * m).sum() / m.sum().clamp_min(1)
@@ -189,11 +172,9 @@ def train_policy(cfg: FinetuneConfig, prior=None) -> MotoPolicy:
     act_dim = train_eps[0].actions.shape[1]
     policy = build_policy(cfg, instructions, act_dim, prior).to(device)
     pc = policy.config
-    if pc.dt != prior.dt:
-        raise ValueError(f"policy dt {pc.dt} differs from the prior's {prior.dt}")
     with_motion = pc.gpt.latent_motion_pred
-    ids_train = tokenize_demos(prior, train_eps) if with_motion else None
-    ids_val = tokenize_demos(prior, val_eps) if with_motion and val_eps else None
+    ids_train = tokenize_episodes(prior.tokenizer, train_eps, prior.dt) if with_motion else None
+    ids_val = tokenize_episodes(prior.tokenizer, val_eps, prior.dt) if with_motion and val_eps else None
     train = DemoClips(train_eps, ids_train, pc.dt, cfg.steps, pc.chunk_size)
     val = DemoClips(val_eps, ids_val, pc.dt, cfg.steps, pc.chunk_size) if val_eps else None
     logger.info("co-fine-tuning (%s) on %d demos (%d samples) of %s; %d validation demos",

@@ -16,7 +16,7 @@ from tests.tiny_prior import save_tiny_prior, tiny_prior
 @pytest.fixture(scope="module")
 def assets(tmp_path_factory):
     root = tmp_path_factory.mktemp("rl")
-    prior_dir = save_tiny_prior(root / "prior", dt=2, steps=3)
+    save_tiny_prior(root / "prior", dt=2, steps=3)
     torch.manual_seed(0)
     MotoPolicy.from_prior(tiny_prior(dt=2, steps=3), tasks={"reach": "reach the goal position"}) \
         .save_pretrained(root / "policy")

@@ -64,9 +64,9 @@ def test_tiny_finetune_lowers_the_loss(demo_dir, tmp_path, init):
                          optim=OptimConfig(lr=2e-3, warmup_steps=5))
     eps = select_demos(demo_dir, "reach", "expert", 3)
     start = build_policy(cfg, {"reach": "reach the goal position"}, 4, prior)
-    from moto_rl.training.policy_train import tokenize_demos
+    from moto_rl.training.gpt_train import tokenize_episodes
 
-    ids = tokenize_demos(prior, eps) if init == "prior" else None
+    ids = tokenize_episodes(prior.tokenizer, eps, prior.dt) if init == "prior" else None
     clips = DemoClips(eps, ids, 2, cfg.steps, 2)
     task = PolicyTask(cfg, clips, None, torch.device("cpu"))
     batch = clips.get(list(range(len(clips))))

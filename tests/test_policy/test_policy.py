@@ -50,7 +50,7 @@ def test_action_shapes_and_distribution(policy):
 
 def test_readout_ignores_motion_tokens_and_generate_reads_them(policy):
     f = frames(2)
-    lang, mask = policy._lang([TEXT] * 2)
+    lang, mask = policy.lang_features([TEXT] * 2)
     ids_a = torch.zeros(2, 1, 8, dtype=torch.long)
     ids_b = torch.full((2, 1, 8), 5, dtype=torch.long)
     kw = dict(first_frames=f, lang_features=lang, lang_mask=mask)
@@ -70,7 +70,7 @@ def test_readout_ignores_motion_tokens_and_generate_reads_them(policy):
 
 def test_losses_present_and_finite(policy):
     b, t, c = 2, 2, 2
-    lang, mask = policy._lang([TEXT] * b)
+    lang, mask = policy.lang_features([TEXT] * b)
     out = policy.gpt(first_frames=frames(b), lang_features=lang, lang_mask=mask,
                      latent_motion_ids=torch.randint(0, 128, (b, t, 8)),
                      actions=torch.rand(b, t, c, 4) * 2 - 1, action_mask=torch.ones(b, t, c))
