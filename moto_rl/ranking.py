@@ -108,18 +108,21 @@ def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction
         wi += nw
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(u))):
             raise FloatingPointError(f"non-finite log-probability in trajectory {i}")
-        results.append(TrajectoryScore(_combine(c, u, score, prior.info.contrast_weight), c, u, steps))
+        score_value = float(combine_scores(c.mean(), u.mean(), score, prior.info.contrast_weight))
+        results.append(TrajectoryScore(score_value, c, u, steps))
     return results
 
 
-def _combine(cond: np.ndarray, uncond: np.ndarray, score: str, w: float) -> float:
+def combine_scores(cond, uncond, score: str, w: float):
+    """The score from conditional and unconditional log-likelihoods (numbers or arrays, elementwise);
+    ``w`` is the prior's ``contrast_weight``. Shared by the ranker and MotoReward's scorer."""
     if score == "conditional":
-        return float(cond.mean())
+        return cond
     if score == "unconditional":
-        return float(uncond.mean())
+        return uncond
     if score == "pmi":
-        return float(cond.mean() - uncond.mean())
-    return float(cond.mean() + w * (cond.mean() - uncond.mean()))
+        return cond - uncond
+    return cond + w * (cond - uncond)
 
 
 def rank(trajectories: Sequence[np.ndarray | Episode], instruction: str | None = None,

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from moto_rl.prior import MotoPrior
+from moto_rl.ranking import combine_scores
 
 logger = logging.getLogger(__name__)
 MODES = ("conditional", "joint")
@@ -96,10 +97,7 @@ class MotionScorer:
                                               list(instructions) + [""] * b, mask.repeat(2, 1))
         cond = self._reduce(both[:b], mask, lengths)
         uncond = self._reduce(both[b:], mask, lengths)
-        if self.score_kind == "pmi":
-            return cond - uncond
-        w = self.prior.info.contrast_weight
-        return cond + w * (cond - uncond)
+        return combine_scores(cond, uncond, self.score_kind, self.prior.info.contrast_weight)
 
     def _reduce(self, lp: torch.Tensor, mask: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
         # lp (B, W, 8)
