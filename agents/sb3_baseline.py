@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -126,8 +127,7 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
 
     if not evals:
         evaluate()
-    chunk = cfg.ckpt_every if cfg.ckpt_every % cfg.eval_every else cfg.eval_every
-    chunk = min(chunk, cfg.ckpt_every, cfg.eval_every)
+    chunk = math.gcd(cfg.ckpt_every, cfg.eval_every)  # learn() stops at every eval and checkpoint frame
     while frames < cfg.frames:
         n = min(chunk, cfg.frames - frames)
         model.learn(total_timesteps=n, reset_num_timesteps=frames == 0, progress_bar=cfg.progress,

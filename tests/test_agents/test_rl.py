@@ -151,3 +151,13 @@ def test_without_policy_it_cofinetunes_one_first(assets, tmp_path):
     assert report["frames"] == 16 and report["pre_rl_success"] is not None
     again = run(config(assets, tmp_path / "fresh2", "ppo", frames=16, policy="", finetune_steps=3))
     assert again["train"] == report["train"]  # same seed, same co-fine-tuned start, same run
+
+
+def test_sb3_baseline_checkpoints_and_evaluates_on_its_cadence(tmp_path):
+    out = tmp_path / "sb3"
+    report = run(TrainConfig(task="reach", algo="sb3-sac", reward="env", frames=120, max_steps=20, eval_every=40,
+                             ckpt_every=60, eval_episodes=1, out=str(out), progress=False,
+                             sac=SACConfig(frames_per_batch=20, warmup_frames=20, batch_size=8)))
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["00000060", "00000120"]
+    assert [e["frames"] for e in report["evals"]] == [0, 40, 80, 120]
+    assert (out / "checkpoints" / "00000120" / "replay.npz").is_file()
