@@ -8,6 +8,7 @@ resumes the run exactly.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 ALGOS = ("ppo", "sac", "sb3-sac")
 REWARDS = ("moto", "env", "moto+success")
@@ -109,6 +110,7 @@ class TrainConfig:
     frames: int = field(default=50_000, metadata={"help": "env frames of RL"})
     max_steps: int = field(default=200, metadata={"help": "env steps per training episode"})
     success_bonus: float = field(default=1.0, metadata={"help": "reward per successful step with --reward moto+success"})
+    reward_context: str = field(default="chunked", metadata={"help": "MotoReward windows: chunked (KV-cached, the ranker's) | sliding"})
     eval_every: int = field(default=5000, metadata={"help": "env frames between evaluations"})
     eval_episodes: int = 10
     eval_seed: int = field(default=1000, metadata={"help": "env seed of the first evaluation episode"})
@@ -135,6 +137,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         from moto_rl.models.gpt.configuration import _as_config
 
+        from moto_rl.reward import CONTEXTS
+
+        if self.reward_context not in CONTEXTS:
+            raise ValueError(f"unknown reward_context {self.reward_context!r}; allowed: {list(CONTEXTS)}")
         _ = self.imitation  # builds (and so validates) the imitation config from the bc_* fields
         self.ppo = _as_config(self.ppo, PPOConfig, "ppo")
         self.sac = _as_config(self.sac, SACConfig, "sac")
@@ -167,3 +173,29 @@ class TrainConfig:
     @property
     def frames_per_batch(self) -> int:
         return self.sac.frames_per_batch if self.algo in ("sac", "sb3-sac") else self.ppo.frames_per_batch
+
+
+# Fields that only steer how a run is carried out; the others define the experiment.
+RUN_CONTROL = ("frames", "resume", "progress", "threads", "wandb", "out", "keep_checkpoints")
+
+
+def check_run_config(cfg: TrainConfig, run_dir: Path) -> None:
+    """Write ``run_dir/run_config.json`` on a run's first start; on a resume, refuse a config that
+    changes the experiment (anything but the run-control fields), naming what differs."""
+    import json
+    from dataclasses import asdict
+
+    path = run_dir / "run_config.json"
+    now = json.loads(json.dumps(asdict(cfg)))
+    if path.is_file():
+        before = json.loads(path.read_text())
+        diff = {k: (before.get(k), now.get(k)) for k in sorted(set(before) | set(now))
+                if k not in RUN_CONTROL and before.get(k) != now.get(k)}
+        if diff:
+            lines = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in diff.items())
+            raise ValueError(f"{run_dir} was started with another config ({lines}); resume with the same "
+                             f"settings or start a new run (--out)")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(now, indent=2))
+    tmp.replace(path)

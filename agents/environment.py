@@ -30,13 +30,14 @@ class FrameSeededResets(gym.Wrapper):
 class TrainEnv:
     """Holds the gymnasium chain (to read and restore its state) and the torchrl env on top."""
 
-    def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0):
+    def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0,
+                 context: str = "chunked"):
         base = make(task, image_size=prior.info.image_size, camera=prior.info.camera,
                     max_episode_steps=max_steps)
         self.moto: MotoReward | None = None
         env: gym.Env = base
         if reward != "env":
-            self.moto = MotoReward(base, model=prior, task=task,
+            self.moto = MotoReward(base, model=prior, task=task, context=context,
                                    success_bonus=success_bonus if reward == "moto+success" else 0.0)
             env = self.moto
         self.seeded = FrameSeededResets(env, seed, max_steps)

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from moto_rl.agents.config import TrainConfig
+from moto_rl.agents.config import TrainConfig, check_run_config
 from moto_rl.agents.environment import TrainEnv
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_actor
@@ -63,7 +63,8 @@ class RLRun:
         seed_everything(cfg.seed)  # critics are initialised below; a resume overwrites them
         spec = get_task(cfg.task)
         self.instruction = policy.config.tasks.get(spec.name) or spec.instruction
-        self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus)
+        self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus,
+                            cfg.reward_context)
         tenv = self.env.torchrl
         state_dim = tenv.observation_spec["observation"].shape[-1]
         self.actor = make_actor(policy, self.instruction, tenv.action_spec)
@@ -135,9 +136,11 @@ class RLRun:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self._rng = None
         if cfg.resume:
+            check_run_config(cfg, self.run_dir)
             self.resume()
         else:
             refuse_to_overwrite(self.run_dir)
+            check_run_config(cfg, self.run_dir)
         if self._rng is None:
             seed_everything(cfg.seed)
         self._logger = RunLogger(self.run_dir, cfg.wandb, asdict(cfg))

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from moto_rl.agents.config import TrainConfig
+from moto_rl.agents.config import TrainConfig, check_run_config
 from moto_rl.agents.environment import FrameSeededResets
 from moto_rl.agents.report import eval_row, write_report
 from moto_rl.envs import make
@@ -97,6 +97,9 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
                 tensorboard_log=str(run_dir / "tb"))
     frames, evals = 0, []
     ckpt = latest_checkpoint(run_dir)
+    if not (cfg.resume and ckpt is not None):
+        refuse_to_overwrite(run_dir)
+    check_run_config(cfg, run_dir)
     if cfg.resume and ckpt is not None:
         st = load_state(ckpt)
         model.policy.load_state_dict(load_file(str(ckpt / "model" / "model.safetensors")))
@@ -114,8 +117,6 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
         seeded.frames = frames
         set_rng_state(st["rng"])
         logger.info("resumed the sb3-sac baseline from %s at %d frames", ckpt, frames)
-    else:
-        refuse_to_overwrite(run_dir)
 
     def evaluate() -> None:
         if not cfg.eval_episodes:

@@ -43,6 +43,8 @@ def main() -> None:
     ap.add_argument("--out", default="runs/bench_train")
     ap.add_argument("--model", default="moto-metaworld")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--reward-context", default="chunked",
+                    help="MotoReward windows (chunked | sliding); runs recorded before 2026-12-13 session 3 used sliding")
     ap.add_argument("--report-only", action="store_true",
                     help="train nothing: report the runs that reached the budget, name the others")
     args = ap.parse_args()
@@ -70,6 +72,7 @@ def main() -> None:
                                         eval_every=args.eval_every, ckpt_every=args.eval_every,
                                         eval_episodes=args.eval_episodes, out=str(run_dir),
                                         resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
+                                        reward_context=args.reward_context,
                                         progress=False, demo_data=args.data))
             reports.setdefault(algo, []).append(rep)
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)

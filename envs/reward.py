@@ -5,8 +5,10 @@ Reward at env step t (``dt`` = the prior's frame step, 8 for ``moto-metaworld``)
     r_t = moto_weight * norm(raw_n) * [t completes pair n]  +  env_weight * r_env_t
           + success_bonus * info["success"]
 
-``raw_n`` is defined in :mod:`moto_rl.reward` (sliding window of at most ``sequence_length``
-pairs, conditioned on the instruction and the window's first key frame). With ``spread="last"``
+``raw_n`` is defined in :mod:`moto_rl.reward`: the mean log-likelihood of pair n's 8 tokens,
+conditioned on the instruction, the window's context key frame and the window's earlier pairs;
+windows of at most ``sequence_length`` pairs, ``context="chunked"`` (default: consecutive
+windows, the ones :func:`moto_rl.rank` uses, KV-cached) or ``"sliding"`` (the last W pairs). With ``spread="last"``
 (default) the Moto term is paid at the step that completes the pair, 0 at the other ``dt - 1``
 steps; ``spread="lagged"`` pays ``norm(raw_n) / dt`` at each of the ``dt`` steps after it.
 ``norm`` is ``"running"`` (running mean/std of raw values, kept across episodes), ``"task"``
@@ -22,7 +24,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 from moto_rl.prior import MotoPrior
 from moto_rl.ranking import get_prior
@@ -34,40 +35,30 @@ SPREADS = ("last", "lagged")
 
 
 class _History:
-    """Key frames and motion ids of one env since its reset."""
+    """Step counter and lagged reward of one env since its reset (key frames and windows live in
+    the scorer's :class:`~moto_rl.reward.EpisodeStreams`)."""
 
-    def __init__(self, window: int):
-        self.window = window
-        self.reset(None)
+    def __init__(self):
+        self.reset()
 
-    def reset(self, frame: np.ndarray | None) -> None:
-        self.keys: list[np.ndarray] = [] if frame is None else [frame]
-        self.ids: list[torch.Tensor] = []
+    def reset(self) -> None:
         self.t = 0
         self.pending = 0.0  # lagged reward still to pay
         self.pending_steps = 0
-
-    def push(self, frame: np.ndarray, ids: torch.Tensor) -> None:
-        self.keys = (self.keys + [frame])[-(self.window + 1):]
-        self.ids = (self.ids + [ids])[-self.window:]
-
-    @property
-    def context(self) -> np.ndarray:
-        return self.keys[-(len(self.ids) + 1)]
 
 
 class _MotoRewardCore:
     """What the single-env and the vector wrapper share: options, scorer, normalisation."""
 
     def _setup(self, model: str | MotoPrior, instruction: str | None, task: str | None, mode: str,
-               score: str | None, window: int | None, normalize: str, moto_weight: float,
-               env_weight: float, success_bonus: float, spread: str, clip: float) -> None:
+               score: str | None, window: int | None, context: str, normalize: str, moto_weight: float,
+               env_weight: float, success_bonus: float, spread: str, clip: float, n_envs: int) -> None:
         if normalize not in NORMS:
             raise ValueError(f"unknown normalize {normalize!r}; allowed: {list(NORMS)}")
         if spread not in SPREADS:
             raise ValueError(f"unknown spread {spread!r}; allowed: {list(SPREADS)}")
         self.prior = get_prior(model)
-        self.scorer = MotionScorer(self.prior, mode=mode, score=score, window=window)
+        self.scorer = MotionScorer(self.prior, mode=mode, score=score, window=window, context=context)
         self.task = task
         try:
             self.instruction = self.prior.instruction(task, instruction)
@@ -82,6 +73,7 @@ class _MotoRewardCore:
         self.stats = RunningStats()
         self.nonfinite_count = 0
         self.dt = self.prior.dt
+        self.streams = self.scorer.streams(n_envs, self.instruction)
         size = self.prior.info.image_size
         self._frame_shape = (size, size, 3)
 
@@ -116,15 +108,9 @@ class _MotoRewardCore:
             out = np.clip(out, -self.clip, self.clip)
         return out
 
-    def _score(self, hists: list[_History], frames: list[np.ndarray]) -> np.ndarray:
-        """Push each env's new key frame and return raw log-likelihoods (B,)."""
-        prev = np.stack([h.keys[-1] for h in hists])
-        new = np.stack(frames)
-        ids = self.scorer.tokenize_pairs(prev, new)  # (B, 8)
-        for h, f, i in zip(hists, frames, ids):
-            h.push(f, i)
-        ctx = np.stack([h.context for h in hists])
-        return self.scorer.score(ctx, [torch.stack(h.ids) for h in hists], [self.instruction] * len(hists))
+    def _score(self, envs: list[int], frames: list[np.ndarray]) -> np.ndarray:
+        """Score the pair each listed env's new key frame completes -> raw log-likelihoods (k,)."""
+        return self.streams.step(envs, frames)
 
     def _moto_term(self, hist: _History, scored: float | None) -> float:
         """The Moto part of this step's reward for one env, after ``spread``."""
@@ -162,32 +148,35 @@ class MotoReward(gym.Wrapper, gym.utils.RecordConstructorArgs, _MotoRewardCore):
 
     def __init__(self, env: gym.Env, model: str | MotoPrior = "moto-metaworld", instruction: str | None = None,
                  task: str | None = None, mode: str = "conditional", score: str | None = None,
-                 window: int | None = None, normalize: str = "running", moto_weight: float = 1.0,
-                 env_weight: float = 0.0, success_bonus: float = 0.0, spread: str = "last", clip: float = 5.0):
+                 window: int | None = None, context: str = "chunked", normalize: str = "running",
+                 moto_weight: float = 1.0, env_weight: float = 0.0, success_bonus: float = 0.0,
+                 spread: str = "last", clip: float = 5.0):
         gym.utils.RecordConstructorArgs.__init__(self, instruction=instruction, task=task, mode=mode,
-                                                 score=score, window=window, normalize=normalize,
+                                                 score=score, window=window, context=context,
+                                                 normalize=normalize,
                                                  moto_weight=moto_weight, env_weight=env_weight,
                                                  success_bonus=success_bonus, spread=spread, clip=clip)
         gym.Wrapper.__init__(self, env)
         task = task or getattr(getattr(env.unwrapped, "task", None), "name", None)
-        self._setup(model, instruction, task, mode, score, window, normalize, moto_weight, env_weight,
-                    success_bonus, spread, clip)
-        self._hist = _History(self.scorer.window)
+        self._setup(model, instruction, task, mode, score, window, context, normalize, moto_weight,
+                    env_weight, success_bonus, spread, clip, n_envs=1)
+        self._hist = _History()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._hist.reset(self._check_frame(_frame_from(self.env, obs), "reset()"))
+        self._hist.reset()
+        self.streams.reset(0, self._check_frame(_frame_from(self.env, obs), "reset()"))
         return obs, info
 
     def step(self, action):
-        if not self._hist.keys:
+        if not self.streams.started(0):
             raise RuntimeError("call reset() before step()")
         obs, env_reward, terminated, truncated, info = self.env.step(action)
         h = self._hist
         h.t += 1
         scored = None
         if h.t % self.dt == 0:
-            raw = self._score([h], [self._check_frame(_frame_from(self.env, obs), "step()")])
+            raw = self._score([0], [self._check_frame(_frame_from(self.env, obs), "step()")])
             info = dict(info)
             info["moto_log_prob"] = float(raw[0])
             scored = float(self._normalise(raw)[0])
@@ -204,18 +193,19 @@ class MotoRewardVector(gym.vector.VectorWrapper, _MotoRewardCore):
 
     def __init__(self, env: gym.vector.VectorEnv, model: str | MotoPrior = "moto-metaworld",
                  instruction: str | None = None, task: str | None = None, mode: str = "conditional",
-                 score: str | None = None, window: int | None = None, normalize: str = "running",
+                 score: str | None = None, window: int | None = None, context: str = "chunked",
+                 normalize: str = "running",
                  moto_weight: float = 1.0, env_weight: float = 0.0, success_bonus: float = 0.0,
                  spread: str = "last", clip: float = 5.0):
         super().__init__(env)
         if task is None:
             envs = getattr(env, "envs", None)
             task = getattr(getattr(envs[0].unwrapped, "task", None), "name", None) if envs else None
-        self._setup(model, instruction, task, mode, score, window, normalize, moto_weight, env_weight,
-                    success_bonus, spread, clip)
+        self._setup(model, instruction, task, mode, score, window, context, normalize, moto_weight,
+                    env_weight, success_bonus, spread, clip, n_envs=env.num_envs)
         mode_ = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
         self._same_step = str(getattr(mode_, "value", mode_)) == "SameStep" or mode_ == gym.vector.AutoresetMode.SAME_STEP
-        self._hists = [_History(self.scorer.window) for _ in range(self.num_envs)]
+        self._hists = [_History() for _ in range(self.num_envs)]
         self._needs_reset = np.zeros(self.num_envs, bool)
 
     def _frames(self, obs: Any) -> list[np.ndarray]:
@@ -231,8 +221,9 @@ class MotoRewardVector(gym.vector.VectorWrapper, _MotoRewardCore):
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
-        for h, f in zip(self._hists, self._frames(obs)):
-            h.reset(f)
+        for i, (h, f) in enumerate(zip(self._hists, self._frames(obs))):
+            h.reset()
+            self.streams.reset(i, f)
         self._needs_reset[:] = False
         return obs, info
 
@@ -244,7 +235,8 @@ class MotoRewardVector(gym.vector.VectorWrapper, _MotoRewardCore):
         due = []
         for i, h in enumerate(self._hists):
             if self._needs_reset[i]:  # next_step autoreset: this obs is the reset obs
-                h.reset(frames[i])
+                h.reset()
+                self.streams.reset(i, frames[i])
                 continue
             h.t += 1
             if h.t % self.dt == 0:
@@ -259,7 +251,7 @@ class MotoRewardVector(gym.vector.VectorWrapper, _MotoRewardCore):
                         fo = infos["final_obs"][i]
                         last_frames[i] = self._check_frame(fo["pixels"] if isinstance(fo, dict) else fo,
                                                            "final_obs")
-            raw = self._score([self._hists[i] for i in due], [last_frames[i] for i in due])
+            raw = self._score(due, [last_frames[i] for i in due])
             norm = self._normalise(raw)
             for k, i in enumerate(due):
                 scored[i] = float(norm[k])
@@ -278,7 +270,8 @@ class MotoRewardVector(gym.vector.VectorWrapper, _MotoRewardCore):
         done = np.logical_or(terms, truncs)
         if self._same_step:
             for i in np.flatnonzero(done):
-                self._hists[i].reset(frames[i])
+                self._hists[i].reset()
+                self.streams.reset(int(i), frames[i])
             self._needs_reset[:] = False
         else:
             self._needs_reset = done.copy()

@@ -2,15 +2,25 @@
 
 For each env the wrapper keeps the key frames seen every ``dt`` env steps since ``reset()``. When
 key frame ``K_n`` arrives, the pair ``(K_{n-1}, K_n)`` is tokenised into 8 motion tokens and
-Moto-GPT scores them in a sliding context window of at most ``W`` pairs (``W`` = the GPT's
-``sequence_length``): conditioned on the instruction and the context frame ``K_{n-m}``
-(``m = min(n, W)``) and teacher-forced on the ``m - 1`` pairs before it,
+Moto-GPT scores them in a context window of at most ``W`` pairs (``W`` = the GPT's
+``sequence_length`` by default), conditioned on the instruction and the window's context frame
+and teacher-forced on the window's earlier pairs. Two windowings (``context``):
 
-* ``mode="conditional"``: ``raw_n = mean_j log p(token_j of pair n | context)``;
-* ``mode="joint"``: ``raw_n = mean over all 8m tokens of the window``.
+* ``"chunked"`` (default): the episode's pairs are cut into consecutive windows of ``W``; pair
+  ``n`` sits in the window that starts at key frame ``K_c``, ``c = W * floor((n - 1) / W)``, and
+  is scored given ``K_c`` and pairs ``c+1 .. n-1``. These are exactly the windows
+  :func:`moto_rl.rank` scores a recorded trajectory in (and the GPT was trained on), so the
+  rewards of an episode are its ranking curve. Scored incrementally with a KV cache
+  (:mod:`moto_rl.models.gpt.streaming`): each new pair costs 9 GPT tokens per row.
+* ``"sliding"``: pair ``n`` is always the last of the ``m = min(n, W)`` most recent pairs,
+  conditioned on ``K_{n-m}``: more context for every pair, one full window pass per pair.
+
+Per pair, ``mode="conditional"``: ``raw_n = mean_j log p(token_j of pair n | context)``;
+``mode="joint"``: the mean over all tokens of the window so far.
 
 With ``score="contrast"`` (the default prior's reward score) the same is computed without
-instruction and ``raw_n = c + w (c - u)``; ``score="pmi"`` gives ``c - u``. All sub-envs are scored in one batched forward pass.
+instruction and ``raw_n = c + w (c - u)``; ``score="pmi"`` gives ``c - u``. All sub-envs are
+scored in one batched forward pass.
 """
 from __future__ import annotations
 
@@ -26,6 +36,7 @@ from moto_rl.ranking import combine_scores
 logger = logging.getLogger(__name__)
 MODES = ("conditional", "joint")
 REWARD_SCORES = ("conditional", "contrast", "pmi")
+CONTEXTS = ("chunked", "sliding")
 
 
 @dataclass
@@ -52,7 +63,7 @@ class MotionScorer:
     """Scores the newest frame pair of many envs at once (see the module docstring)."""
 
     def __init__(self, prior: MotoPrior, mode: str = "conditional", score: str | None = None,
-                 window: int | None = None):
+                 window: int | None = None, context: str = "chunked"):
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; allowed: {list(MODES)}")
         score = score or prior.info.reward_score
@@ -61,7 +72,17 @@ class MotionScorer:
         window = window or prior.steps
         if not 1 <= window <= prior.steps:
             raise ValueError(f"window must be in [1, {prior.steps}] (the GPT's sequence_length), got {window}")
+        if context not in CONTEXTS:
+            raise ValueError(f"unknown context {context!r}; allowed: {list(CONTEXTS)}")
+        if not prior.gpt.vision.takes_pixels:
+            raise ValueError("a reward needs a Moto-GPT that encodes pixels; this one takes precomputed "
+                             "vision features (load it with its vision encoder)")
         self.prior, self.mode, self.score_kind, self.window = prior, mode, score, window
+        self.context = context
+
+    def streams(self, n_envs: int, instruction: str) -> "EpisodeStreams":
+        """Per-env scoring state for ``n_envs`` episodes under one instruction."""
+        return EpisodeStreams(self, n_envs, instruction)
 
     @torch.no_grad()
     def tokenize_pairs(self, frames_a: np.ndarray, frames_b: np.ndarray) -> torch.Tensor:
@@ -84,20 +105,22 @@ class MotionScorer:
         if self.score_kind == "conditional":
             return self._reduce(self.prior.token_log_probs(context_frames, pad, instructions, mask), mask, lengths)
         # one forward pass over [with instruction; without]; the context frames are encoded once
-        gpt = self.prior.gpt
-        if gpt.vision.takes_pixels:
-            from moto_rl.models.vision import preprocess_frames
-
-            vc = gpt.config.vision
-            feats = gpt.vision(preprocess_frames(context_frames, vc.image_size, vc.norm, device=self.prior.device))
-            both = gpt.log_prob(vision_features=feats.repeat(2, 1, 1), instructions=list(instructions) + [""] * b,
-                                latent_motion_ids=pad.repeat(2, 1, 1), latent_mask=mask.repeat(2, 1))
-        else:
-            both = self.prior.token_log_probs(np.concatenate([context_frames, context_frames]), pad.repeat(2, 1, 1),
-                                              list(instructions) + [""] * b, mask.repeat(2, 1))
+        feats = self.vision_features(context_frames)
+        both = self.prior.gpt.log_prob(vision_features=feats.repeat(2, 1, 1),
+                                       instructions=list(instructions) + [""] * b,
+                                       latent_motion_ids=pad.repeat(2, 1, 1), latent_mask=mask.repeat(2, 1))
         cond = self._reduce(both[:b], mask, lengths)
         uncond = self._reduce(both[b:], mask, lengths)
         return combine_scores(cond, uncond, self.score_kind, self.prior.info.contrast_weight)
+
+    @torch.no_grad()
+    def vision_features(self, frames: np.ndarray) -> torch.Tensor:
+        """uint8 context frames (B, H, W, 3) -> Moto-GPT vision features (B, 1 + P, D)."""
+        from moto_rl.models.vision import preprocess_frames
+
+        gpt = self.prior.gpt
+        vc = gpt.config.vision
+        return gpt.vision(preprocess_frames(frames, vc.image_size, vc.norm, device=self.prior.device))
 
     def _reduce(self, lp: torch.Tensor, mask: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
         # lp (B, W, 8)
@@ -119,3 +142,85 @@ class MotionScorer:
         ids = [torch.stack([self.tokenize_pairs(f[i:i + 1], f[i + 1:i + 2])[0] for i in range(k)])
                for f in frames]
         return torch.from_numpy(self.score(frames[:, 0], ids, list(batch["instruction"])))
+
+
+class EpisodeStreams:
+    """What a reward keeps per env between steps: the last key frame and the current window.
+
+    ``reset(env, frame)`` starts env ``env``'s episode at key frame ``K_0``; ``step(envs, frames)``
+    takes the new key frame of each listed env, scores the pair it completes (one batched pass
+    over all of them, see the module docstring for the windows) and returns the raw values (k,).
+    """
+
+    def __init__(self, scorer: MotionScorer, n_envs: int, instruction: str):
+        self.scorer, self.n = scorer, n_envs
+        self.instruction = instruction
+        self.contrast = scorer.score_kind != "conditional"
+        self.keys: list[np.ndarray | None] = [None] * n_envs  # last key frame
+        self.count = np.zeros(n_envs, dtype=np.int64)  # pairs in the current window
+        if scorer.context == "sliding":
+            self.ctx: list[list[np.ndarray]] = [[] for _ in range(n_envs)]
+            self.ids: list[list[torch.Tensor]] = [[] for _ in range(n_envs)]
+        else:
+            from moto_rl.models.gpt.streaming import MotionStreams
+
+            texts = [instruction] * n_envs + ([""] * n_envs if self.contrast else [])
+            lang, lang_mask = scorer.prior.gpt.text_encoder.encode(texts)
+            self.gpt = MotionStreams(scorer.prior.gpt, lang, lang_mask)
+            self.sums = torch.zeros(self.gpt.n_rows, dtype=torch.float64)  # joint mode: window sums
+
+    def reset(self, env: int, frame: np.ndarray) -> None:
+        self.keys[env] = frame
+        self.count[env] = 0
+        if self.scorer.context == "sliding":
+            self.ctx[env], self.ids[env] = [frame], []
+
+    def started(self, env: int) -> bool:
+        return self.keys[env] is not None
+
+    @torch.no_grad()
+    def step(self, envs: list[int], frames: list[np.ndarray]) -> np.ndarray:
+        if any(self.keys[e] is None for e in envs):
+            raise RuntimeError("reset() an env before scoring its steps")
+        prev = np.stack([self.keys[e] for e in envs])
+        ids = self.scorer.tokenize_pairs(prev, np.stack(frames))  # (k, 8)
+        if self.scorer.context == "sliding":
+            raw = self._sliding(envs, frames, ids)
+        else:
+            raw = self._chunked(envs, prev, ids)
+        for e, f in zip(envs, frames):
+            self.keys[e] = f
+        return raw
+
+    def _sliding(self, envs, frames, ids) -> np.ndarray:
+        w = self.scorer.window
+        for e, f, i in zip(envs, frames, ids):
+            self.ctx[e] = (self.ctx[e] + [f])[-(w + 1):]
+            self.ids[e] = (self.ids[e] + [i])[-w:]
+        ctx = np.stack([self.ctx[e][-(len(self.ids[e]) + 1)] for e in envs])
+        return self.scorer.score(ctx, [torch.stack(self.ids[e]) for e in envs], [self.instruction] * len(envs))
+
+    def _rows(self, envs) -> torch.Tensor:
+        e = torch.as_tensor(list(envs), dtype=torch.long)
+        return torch.cat([e, e + self.n]) if self.contrast else e
+
+    def _chunked(self, envs, prev: np.ndarray, ids: torch.Tensor) -> np.ndarray:
+        k = len(envs)
+        new = [j for j, e in enumerate(envs) if self.count[e] in (0, self.scorer.window)]
+        if new:  # a new window, conditioned on the frame before its first pair
+            feats = self.scorer.vision_features(prev[new])
+            reps = 2 if self.contrast else 1
+            self.gpt.start(self._rows([envs[j] for j in new]), feats.repeat(reps, 1, 1))
+            for j in new:
+                self.count[envs[j]] = 0
+            self.sums[self._rows([envs[j] for j in new])] = 0.0
+        rows = self._rows(envs)
+        per_pair = self.gpt.push(rows, ids.repeat(len(rows) // k, 1)).mean(-1).double().cpu()  # (rows,)
+        self.count[list(envs)] += 1
+        if self.scorer.mode == "joint":
+            self.sums[rows] += per_pair
+            per_pair = self.sums[rows] / torch.as_tensor(np.tile(self.count[list(envs)], len(rows) // k))
+        vals = per_pair.numpy()
+        if not self.contrast:
+            return vals
+        return combine_scores(vals[:k], vals[k:], self.scorer.score_kind, self.scorer.prior.info.contrast_weight)

@@ -86,6 +86,8 @@ def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, monkeyp
     monkeypatch.setattr(loop.RLRun, "save", real)
     with pytest.raises(ValueError, match="--resume true"):
         run(config(assets, tmp_path / "broken", algo))
+    with pytest.raises(ValueError, match="reward_context: 'chunked' -> 'sliding'"):
+        run(config(assets, tmp_path / "broken", algo, resume=True, reward_context="sliding"))
     resumed = run(config(assets, tmp_path / "broken", algo, resume=True))
     assert resumed["train"] == whole["train"] and resumed["evals"] == whole["evals"]
     pw, pr = params(tmp_path / "whole"), params(tmp_path / "broken")
@@ -121,6 +123,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--bc-schedule", "cosine"], "unknown bc schedule 'cosine'"),
     (["--bc-weight", "-1"], "bc weight must be >= 0"),
     (["--eval_every", "1500"], "multiple of the ppo frames_per_batch"),
+    (["--reward-context", "tumbling"], "unknown reward_context 'tumbling'"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
     from moto_rl.cli import main

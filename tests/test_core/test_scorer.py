@@ -1,5 +1,6 @@
 """MotionScorer: the contrast score equals its definition computed term by term."""
 import numpy as np
+import pytest
 import torch
 
 from moto_rl.reward import MotionScorer
@@ -19,3 +20,45 @@ def test_contrast_score_matches_separate_passes():
         lp_u = prior.gpt.log_prob(ctx[b:b + 1], [""], x[None])[0, -1].mean().item()
         want.append(lp_c + 0.7 * (lp_c - lp_u))
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("mode", ["conditional", "joint"])
+@pytest.mark.parametrize("score", ["conditional", "contrast"])
+def test_streamed_windows_match_full_recompute(mode, score):
+    """EpisodeStreams scores each new pair with a KV cache; the numbers are those of a full pass
+    over its window: consecutive windows of W pairs ("chunked") or the last W pairs ("sliding")."""
+    prior = tiny_prior(dt=2, steps=3)
+    rng = np.random.default_rng(1)
+    keys = rng.integers(0, 255, (2, 9, SIZE, SIZE, 3), dtype=np.uint8)  # 2 envs, 9 key frames
+    instr = "open the drawer"
+    ids = [prior.tokenizer.tokenize(k[:-1], k[1:]) for k in keys]  # (8, 8) each
+    for context in ("chunked", "sliding"):
+        scorer = MotionScorer(prior, mode=mode, score=score, context=context)
+        streams = scorer.streams(2, instr)
+        for e in range(2):
+            streams.reset(e, keys[e, 0])
+        got = np.stack([streams.step([0, 1], [keys[0, n], keys[1, n]]) for n in range(1, 9)], 1)
+        for e in range(2):
+            for n in range(1, 9):  # pair n = (K_{n-1}, K_n)
+                start = 3 * ((n - 1) // 3) if context == "chunked" else max(0, n - 3)
+                want = scorer.score(keys[e, start:start + 1], [ids[e][start:n]], [instr])[0]
+                np.testing.assert_allclose(got[e, n - 1], want, atol=1e-5, err_msg=f"{context} env {e} pair {n}")
+
+
+def test_streams_score_envs_at_different_phases_in_one_pass():
+    prior = tiny_prior(dt=2, steps=3)
+    rng = np.random.default_rng(2)
+    keys = rng.integers(0, 255, (6, SIZE, SIZE, 3), dtype=np.uint8)
+    scorer = MotionScorer(prior, score="contrast")
+    both, alone = scorer.streams(2, "go"), scorer.streams(1, "go")
+    both.reset(0, keys[0])
+    alone.reset(0, keys[0])
+    both.step([0], [keys[1]])  # env 0 one pair ahead of env 1
+    alone.step([0], [keys[1]])
+    both.reset(1, keys[0])
+    got = both.step([0, 1], [keys[2], keys[1]])
+    np.testing.assert_allclose(got[0], alone.step([0], [keys[2]])[0], atol=1e-5)
+    alone.reset(0, keys[0])
+    np.testing.assert_allclose(got[1], alone.step([0], [keys[1]])[0], atol=1e-5)
+    with pytest.raises(ValueError, match="unknown context"):
+        MotionScorer(prior, context="tumbling")

@@ -31,6 +31,24 @@ def test_reward_every_dt_steps_with_raw_in_info(prior):
     assert all(-np.log(128) * 3 < x < 0 for x in raws if x is not None)
 
 
+def test_episode_rewards_are_its_ranking_curve(prior):
+    """Default windows ("chunked") are the ranker's: an episode's raw rewards are the per-pair
+    log-likelihood curve moto_rl.rank's scorer computes from the same frames."""
+    from moto_rl.ranking import score_trajectories
+
+    env = E.MotoReward(make(), model=prior, normalize="none", score="conditional")
+    obs, _ = env.reset(seed=3)
+    frames, raws = [obs["pixels"]], []
+    rng = np.random.default_rng(0)
+    for _ in range(12):  # 6 pairs at dt = 2: two windows of 3
+        obs, _, _, _, info = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+        frames.append(obs["pixels"])
+        if "moto_log_prob" in info:
+            raws.append(info["moto_log_prob"])
+    curve = score_trajectories([np.stack(frames)], instruction=env.instruction, model=prior)[0]
+    np.testing.assert_allclose(raws, curve.conditional, atol=1e-5)
+
+
 def test_reset_clears_state_and_is_deterministic(prior):
     env = E.MotoReward(make(), model=prior, normalize="none")
     runs = []
@@ -74,7 +92,7 @@ def test_task_normalisation_needs_stats(prior):
 def test_nan_log_prob_is_counted_not_passed(prior, monkeypatch):
     env = E.MotoReward(make(), model=prior, normalize="running")
     env.reset(seed=0)
-    monkeypatch.setattr(env.scorer, "score", lambda *a, **k: np.array([np.nan]))
+    monkeypatch.setattr(env.streams, "step", lambda *a, **k: np.array([np.nan]))
     _, r, _, _, info = env.step(np.zeros(4, np.float32))
     _, r, _, _, info = env.step(np.zeros(4, np.float32))
     assert r == 0.0 and env.nonfinite_count == 1 and np.isnan(info["moto_log_prob"])

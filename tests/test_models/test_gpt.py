@@ -15,6 +15,7 @@ from safetensors.torch import load_file
 from moto_rl.models.gpt import (MotoGPT, MotoGPTConfig, TokenLayout, build_attention_mask, filter_logits,
                                 masked_loss, sample_action_motion_mask)
 from moto_rl.models.text_encoder import TextEncoder, TextEncoderConfig
+from moto_rl.models.vision import preprocess_frames
 
 REF_ROOT = Path(os.environ.get("MOTO_REFERENCE_DIR")
                 or Path(__file__).resolve().parents[2].parent / "shared/reference/moto_official")
@@ -283,6 +284,39 @@ def test_generation_cached_equals_uncached() -> None:
         s2 = model.generate(steps=t, use_cache=False, generator=torch.Generator().manual_seed(5), **kw, **batch)
         assert torch.equal(s1, s2)
     assert torch.equal(model.generate(steps=2, top_k=1, **batch), g_cache[:, :2])
+
+
+def test_streamed_log_probs_equal_the_full_pass() -> None:
+    """MotionStreams (KV cache at per-row positions) gives log_prob's numbers, rows at different
+    timesteps in one call, padded language included; restarting a row starts a fresh window."""
+    from moto_rl.models.gpt.streaming import MotionStreams
+
+    cfg = tiny_config(use_timestep_embedding=True, use_motion_pos_embedding=True)
+    torch.manual_seed(0)
+    model = MotoGPT(cfg).eval()
+    batch, t = tiny_batch(cfg), cfg.sequence_length
+    ids = rand_ids(cfg, 3, t)
+    full = model.log_prob(latent_motion_ids=ids, **batch)  # (3, T, 8)
+    feats = model.vision(preprocess_frames(batch["first_frames"], 32, cfg.vision.norm))
+    st = MotionStreams(model, batch["lang_features"], batch["lang_mask"])
+    with pytest.raises(RuntimeError, match="not started"):
+        st.push(torch.tensor([0]), ids[:1, 0])
+    st.start(torch.arange(3), feats)
+    got = torch.zeros_like(full)
+    got[2, 0] = st.push(torch.tensor([2]), ids[2:, 0])  # row 2 runs one step ahead
+    for k in range(t):
+        rows = torch.tensor([0, 1, 2]) if k + 1 < t else torch.tensor([0, 1])
+        out = st.push(rows, torch.stack([ids[0, k], ids[1, k]] + ([ids[2, k + 1]] if k + 1 < t else [])))
+        got[0, k], got[1, k] = out[0], out[1]
+        if k + 1 < t:
+            got[2, k + 1] = out[2]
+    torch.testing.assert_close(got, full, atol=1e-5, rtol=1e-5)
+    with pytest.raises(RuntimeError, match="already hold"):
+        st.push(torch.tensor([0]), ids[:1, 0])
+    st.start(torch.tensor([0]), feats[1:2])  # row 0: a new window on another context frame
+    other = model.log_prob(first_frames=batch["first_frames"][1:2], lang_features=batch["lang_features"][:1],
+                           lang_mask=batch["lang_mask"][:1], latent_motion_ids=ids[2:, :1])
+    torch.testing.assert_close(st.push(torch.tensor([0]), ids[2:, 0]), other[:, 0], atol=1e-5, rtol=1e-5)
 
 
 def test_filter_logits() -> None:
