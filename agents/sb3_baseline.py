@@ -80,6 +80,25 @@ def _save_buffer(model, folder: Path) -> None:
     np.savez(folder / "replay.npz", **{k: getattr(rb, k) for k in BUFFER_ARRAYS})
 
 
+def _load_buffer(rb, arrays, pos: int, full: bool) -> None:
+    """Restore a saved replay buffer into ``rb``, oldest transition first when the sizes differ
+    (runs saved before the buffer size stopped depending on ``--frames``)."""
+    saved = len(arrays[BUFFER_ARRAYS[0]])
+    if saved == rb.buffer_size:
+        for k in BUFFER_ARRAYS:
+            getattr(rb, k)[...] = arrays[k]
+        rb.pos, rb.full = pos, full
+        return
+    if saved > rb.buffer_size:
+        raise ValueError(f"the checkpoint's replay buffer holds {saved} transitions, more than this run's "
+                         f"buffer_size {rb.buffer_size}: resume with --sac.buffer_size {saved} or more")
+    n = saved if full else pos
+    for k in BUFFER_ARRAYS:
+        a = arrays[k]
+        getattr(rb, k)[:n] = np.roll(a, -pos, axis=0)[:n] if full else a[:n]
+    rb.pos, rb.full = n, False
+
+
 def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
     from safetensors.torch import load_file
     from stable_baselines3 import SAC
@@ -91,7 +110,7 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
     seeded = FrameSeededResets(make(cfg.task, obs_mode="state", max_episode_steps=cfg.max_steps),
                                cfg.seed, cfg.max_steps)
     sc = cfg.sac
-    model = SAC("MlpPolicy", seeded, learning_rate=sc.critic_lr, buffer_size=min(sc.buffer_size, cfg.frames),
+    model = SAC("MlpPolicy", seeded, learning_rate=sc.critic_lr, buffer_size=sc.buffer_size,
                 learning_starts=sc.warmup_frames, batch_size=max(sc.batch_size, 256), tau=sc.tau, gamma=sc.gamma,
                 train_freq=1, gradient_steps=1, seed=cfg.seed, verbose=0,
                 tensorboard_log=str(run_dir / "tb"))
@@ -108,10 +127,7 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
         model.ent_coef_optimizer.load_state_dict(st["optimizers"]["ent_coef"])
         with torch.no_grad():
             model.log_ent_coef.copy_(st["log_ent_coef"])
-        arrays = np.load(ckpt / "replay.npz")
-        for k in BUFFER_ARRAYS:
-            getattr(model.replay_buffer, k)[...] = arrays[k]
-        model.replay_buffer.pos, model.replay_buffer.full = st["buffer_pos"], st["buffer_full"]
+        _load_buffer(model.replay_buffer, np.load(ckpt / "replay.npz"), st["buffer_pos"], st["buffer_full"])
         model.num_timesteps, model._n_updates = st["num_timesteps"], st["n_updates"]
         frames, evals = int(st["frames"]), json.loads(st["evals"])
         seeded.frames = frames

@@ -164,3 +164,27 @@ def test_sb3_baseline_checkpoints_and_evaluates_on_its_cadence(tmp_path):
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["00000060", "00000120"]
     assert [e["frames"] for e in report["evals"]] == [0, 40, 80, 120]
     assert (out / "checkpoints" / "00000120" / "replay.npz").is_file()
+
+
+def test_sb3_replay_buffer_restores_into_a_bigger_buffer():
+    """Old sb3-sac checkpoints sized their buffer by --frames; a longer resume keeps every
+    transition, oldest first."""
+    import numpy as np
+
+    from moto_rl.agents.sb3_baseline import BUFFER_ARRAYS, _load_buffer
+
+    class Buf:
+        def __init__(self, n):
+            self.buffer_size = n
+            for k in BUFFER_ARRAYS:
+                setattr(self, k, np.zeros((n, 1, 2)))
+
+    saved = {k: np.arange(4, dtype=float).reshape(4, 1, 1).repeat(2, -1) for k in BUFFER_ARRAYS}
+    rb = Buf(10)
+    _load_buffer(rb, saved, pos=1, full=True)  # wrapped: oldest at index 1
+    assert rb.pos == 4 and not rb.full and rb.observations[:4, 0, 0].tolist() == [1, 2, 3, 0]
+    rb = Buf(10)
+    _load_buffer(rb, saved, pos=3, full=False)
+    assert rb.pos == 3 and rb.actions[:4, 0, 0].tolist() == [0, 1, 2, 0]
+    with pytest.raises(ValueError, match="buffer_size 2"):
+        _load_buffer(Buf(2), saved, pos=0, full=True)
