@@ -13,17 +13,26 @@ default settings, and are scored with ``moto_rl.ranking``. Prints pairwise accur
 triplet accuracy (expert > failed > random) for training and held-out tasks.
 
     python benchmarks/ranking.py [--model moto-metaworld] [--groups 50] [--score contrast]
+        [--cache runs/ranking_groups] [--posterior]
+
+Groups are cached as ``CACHE/<task>_<seed>.npz`` (a seed that gave no group leaves a ``.none``
+file), so a rerun (another model, another score) skips the simulator. Every group is scored
+once: all scores come from its per-pair conditional and unconditional curves. ``--posterior``
+adds the experimental ``posterior`` score: log p(instruction | motion) among all the prior's task
+instructions, ``L_task - logsumexp_k L_k`` with ``L`` the trajectory's summed token log-likelihood
+under each instruction (50 Moto-GPT passes per window instead of 2).
 """
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
 import moto_rl.envs as E
 from moto_rl.envs.policies import make_policy
-from moto_rl.ranking import SCORES, get_prior, score_trajectories
+from moto_rl.ranking import SCORES, combine_scores, get_prior, pair_log_likelihoods
 
 CLASSES = ("expert", "failed", "noisy", "random")
 
@@ -70,7 +79,50 @@ def make_group(env, spec, seed: int):
     return group
 
 
-def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report):
+def cached_group(env, spec, seed: int, cache: Path | None):
+    """make_group, read from / written to ``cache`` when given."""
+    if cache is None:
+        return make_group(env, spec, seed)
+    path, none = cache / f"{spec.name}_{seed}.npz", cache / f"{spec.name}_{seed}.none"
+    if path.is_file():
+        with np.load(path) as z:
+            return {c: z[c] for c in CLASSES}
+    if none.is_file():
+        return None
+    g = make_group(env, spec, seed)
+    cache.mkdir(parents=True, exist_ok=True)
+    if g is None:
+        none.touch()
+    else:
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez_compressed(tmp, **g)
+        tmp.replace(path)
+    return g
+
+
+def group_scores(prior, task: str, group: dict, posterior: bool) -> dict[str, dict[str, float]]:
+    """score name -> class -> value, from one scoring pass over the group's four trajectories."""
+    instr = prior.instruction(task)
+    texts = [instr, ""]
+    others = []
+    if posterior:
+        others = sorted(set(prior.info.instructions.values()) - {instr})
+        texts += others
+    lls = pair_log_likelihoods([group[c] for c in CLASSES], texts, prior)
+    out: dict[str, dict[str, float]] = {s: {} for s in SCORES}
+    if posterior:
+        out["posterior"] = {}
+    for c, (ll, _) in zip(CLASSES, lls):
+        cond, uncond = ll[0].mean(), ll[1].mean()
+        for s in SCORES:
+            out[s][c] = float(combine_scores(cond, uncond, s, prior.info.contrast_weight))
+        if posterior:
+            total = 8 * np.concatenate([ll[:1], ll[2:]]).sum(-1)  # summed token log-lik per instruction
+            out["posterior"][c] = float(total[0] - np.logaddexp.reduce(total))
+    return out
+
+
+def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, cache: Path | None = None):
     acc = {s: {"expert_over_random": [], "expert_over_failed": [], "expert_over_noisy": [],
                "failed_over_random": [], "triplet": []} for s in scores_to_report}
     made = 0
@@ -79,15 +131,14 @@ def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report):
         env = E.make(task, image_size=prior.info.image_size, camera=prior.info.camera)
         seed, got = seed0, 0
         while got < groups_per_task and seed < seed0 + groups_per_task * 4:
-            g = make_group(env, spec, seed)
+            g = cached_group(env, spec, seed, cache)
             seed += 1
             if g is None:
                 continue
             got += 1
+            scores = group_scores(prior, task, g, "posterior" in scores_to_report)
             for s in scores_to_report:
-                r = score_trajectories([g[c] for c in CLASSES], task=task, model=prior, score=s)
-                v = dict(zip(CLASSES, (x.score for x in r)))
-                a = acc[s]
+                v, a = scores[s], acc[s]
                 a["expert_over_random"].append(v["expert"] > v["random"])
                 a["expert_over_failed"].append(v["expert"] > v["failed"])
                 a["expert_over_noisy"].append(v["expert"] > v["noisy"])
@@ -107,7 +158,12 @@ def main() -> None:
     ap.add_argument("--groups", type=int, default=50, help="groups per split (spread over its tasks)")
     ap.add_argument("--score", default="", help="score to report in RESULT lines (default: the prior's)")
     ap.add_argument("--seed", type=int, default=100_000)
+    ap.add_argument("--cache", default="runs/ranking_groups", help="group cache folder ('' = no cache)")
+    ap.add_argument("--posterior", action="store_true", help="also report the experimental posterior score")
     args = ap.parse_args()
+    cache = Path(args.cache) if args.cache else None
+    headline_arg = args.score
+    scores = list(SCORES) + (["posterior"] if args.posterior or headline_arg == "posterior" else [])
     prior = get_prior(args.model)
     headline = args.score or prior.info.score
     train_tasks = [t for t in args.train_tasks.split(",") if t not in prior.info.heldout_tasks]
@@ -117,9 +173,9 @@ def main() -> None:
     for split, tasks in (("train", train_tasks), ("heldout", held)):
         per_task = -(-args.groups // len(tasks))
         print(f"{split}: {tasks}")
-        res[split], n = evaluate(prior, tasks, per_task, args.seed, SCORES)
+        res[split], n = evaluate(prior, tasks, per_task, args.seed, scores, cache)
         print(f"{split}: {n} groups")
-        for s in SCORES:
+        for s in scores:
             print(f"  score={s:13s} " + "  ".join(f"{k}={v:.2f}" for k, v in res[split][s].items()))
     print(f"minutes {(time.time() - t0) / 60:.1f}; headline score: {headline}")
     r, h = res["train"][headline], res["heldout"][headline]

@@ -62,18 +62,20 @@ def key_frames(traj: np.ndarray | Episode, prior: MotoPrior) -> tuple[np.ndarray
 
 
 @torch.no_grad()
-def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction: str | None = None,
-                       task: str | None = None, model: str | MotoPrior = "moto-metaworld",
-                       score: str | None = None, batch_size: int = 64) -> list[TrajectoryScore]:
+def pair_log_likelihoods(trajectories: Sequence[np.ndarray | Episode], instructions: Sequence[str],
+                         model: str | MotoPrior = "moto-metaworld", batch_size: int = 64
+                         ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per frame pair, the mean log-prob of its 8 tokens under each instruction.
+
+    Returns, per trajectory, ``(lls, steps)``: ``lls`` (len(instructions), S) and ``steps`` (S,) the
+    env step of each pair's second frame. Windows of ``sequence_length`` pairs, each conditioned on
+    its own first frame (the windows ``MotoReward`` uses by default).
+    """
     prior = get_prior(model)
-    score = score or prior.info.score
-    if score not in SCORES:
-        raise ValueError(f"unknown score {score!r}; allowed: {list(SCORES)}")
     if not len(trajectories):
         raise ValueError("no trajectories to score")
-    instr = prior.instruction(task, instruction)
     T = prior.steps
-    windows = []  # (trajectory index, first frame, ids (T, 8), mask (T,))
+    windows = []  # (first frame, ids (T, 8), mask (T,))
     per_traj = []
     for i, traj in enumerate(trajectories):
         frames, steps = key_frames(traj, prior)
@@ -89,23 +91,44 @@ def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction
             pad[:n] = chunk
             mask = torch.zeros(T)
             mask[:n] = 1
-            windows.append((i, frames[w], pad, mask))
-    cond_lp, uncond_lp = [], []
+            windows.append((frames[w], pad, mask))
+    gpt = prior.gpt
+    lp: list[list[torch.Tensor]] = [[] for _ in instructions]
     for s in range(0, len(windows), batch_size):
         part = windows[s:s + batch_size]
-        first = np.stack([w[1] for w in part])
-        ids = torch.stack([w[2] for w in part])
-        mask = torch.stack([w[3] for w in part]).to(prior.device)
-        cond_lp.append(prior.token_log_probs(first, ids, [instr] * len(part), mask).mean(-1).cpu())
-        uncond_lp.append(prior.token_log_probs(first, ids, [""] * len(part), mask).mean(-1).cpu())
-    cond = torch.cat(cond_lp).numpy()      # (W, T)
-    uncond = torch.cat(uncond_lp).numpy()
-    results, wi = [], 0
-    for i, (n, steps) in enumerate(per_traj):
+        feats = _vision(prior, np.stack([w[0] for w in part]))  # encoded once for every instruction
+        ids = torch.stack([w[1] for w in part])
+        mask = torch.stack([w[2] for w in part]).to(prior.device)
+        for k, text in enumerate(instructions):
+            lp[k].append(gpt.log_prob(vision_features=feats, instructions=[text] * len(part),
+                                      latent_motion_ids=ids, latent_mask=mask).mean(-1).cpu())
+    per_instr = [torch.cat(x).numpy() for x in lp]  # (W, T) each
+    out, wi = [], 0
+    for n, steps in per_traj:
         nw = -(-n // T)
-        c = cond[wi:wi + nw].reshape(-1)[:n]
-        u = uncond[wi:wi + nw].reshape(-1)[:n]
+        out.append((np.stack([x[wi:wi + nw].reshape(-1)[:n] for x in per_instr]), steps))
         wi += nw
+    return out
+
+
+def _vision(prior: MotoPrior, frames: np.ndarray) -> torch.Tensor:
+    from moto_rl.models.vision import preprocess_frames
+
+    vc = prior.gpt.config.vision
+    return prior.gpt.vision(preprocess_frames(frames, vc.image_size, vc.norm, device=prior.device))
+
+
+def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction: str | None = None,
+                       task: str | None = None, model: str | MotoPrior = "moto-metaworld",
+                       score: str | None = None, batch_size: int = 64) -> list[TrajectoryScore]:
+    prior = get_prior(model)
+    score = score or prior.info.score
+    if score not in SCORES:
+        raise ValueError(f"unknown score {score!r}; allowed: {list(SCORES)}")
+    instr = prior.instruction(task, instruction)
+    results = []
+    for i, (lls, steps) in enumerate(pair_log_likelihoods(trajectories, [instr, ""], prior, batch_size)):
+        c, u = lls
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(u))):
             raise FloatingPointError(f"non-finite log-probability in trajectory {i}")
         score_value = float(combine_scores(c.mean(), u.mean(), score, prior.info.contrast_weight))
