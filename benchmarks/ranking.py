@@ -18,9 +18,8 @@ triplet accuracy (expert > failed > random) for training and held-out tasks.
 Groups are cached as ``CACHE/<task>_<seed>.npz`` (a seed that gave no group leaves a ``.none``
 file), so a rerun (another model, another score) skips the simulator. Every group is scored
 once: all scores come from its per-pair conditional and unconditional curves. ``--posterior``
-adds the experimental ``posterior`` score: log p(instruction | motion) among all the prior's task
-instructions, ``L_task - logsumexp_k L_k`` with ``L`` the trajectory's summed token log-likelihood
-under each instruction (50 Moto-GPT passes per window instead of 2).
+adds the ``posterior`` score (``moto_rl.ranking``): log p(instruction | motion) among all the
+prior's task instructions (50 Moto-GPT passes per window instead of 2).
 """
 from __future__ import annotations
 
@@ -32,9 +31,10 @@ import numpy as np
 
 import moto_rl.envs as E
 from moto_rl.envs.policies import make_policy
-from moto_rl.ranking import SCORES, combine_scores, get_prior, pair_log_likelihoods
+from moto_rl.ranking import SCORES, combine_scores, get_prior, instruction_posterior, pair_log_likelihoods
 
 CLASSES = ("expert", "failed", "noisy", "random")
+CHEAP = [s for s in SCORES if s != "posterior"]  # from the conditional and unconditional curves alone
 
 
 def rollout(env, policy, env_seed: int, policy_seed: int, steps: int | None, max_steps: int = 200,
@@ -109,16 +109,15 @@ def group_scores(prior, task: str, group: dict, posterior: bool) -> dict[str, di
         others = sorted(set(prior.info.instructions.values()) - {instr})
         texts += others
     lls = pair_log_likelihoods([group[c] for c in CLASSES], texts, prior)
-    out: dict[str, dict[str, float]] = {s: {} for s in SCORES}
+    out: dict[str, dict[str, float]] = {s: {} for s in CHEAP}
     if posterior:
         out["posterior"] = {}
     for c, (ll, _) in zip(CLASSES, lls):
         cond, uncond = ll[0].mean(), ll[1].mean()
-        for s in SCORES:
+        for s in CHEAP:
             out[s][c] = float(combine_scores(cond, uncond, s, prior.info.contrast_weight))
         if posterior:
-            total = 8 * np.concatenate([ll[:1], ll[2:]]).sum(-1)  # summed token log-lik per instruction
-            out["posterior"][c] = float(total[0] - np.logaddexp.reduce(total))
+            out["posterior"][c] = instruction_posterior(ll, prior.gpt.config.per_latent_motion_len)
     return out
 
 
@@ -163,7 +162,7 @@ def main() -> None:
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     headline_arg = args.score
-    scores = list(SCORES) + (["posterior"] if args.posterior or headline_arg == "posterior" else [])
+    scores = CHEAP + (["posterior"] if args.posterior or headline_arg == "posterior" else [])
     prior = get_prior(args.model)
     headline = args.score or prior.info.score
     train_tasks = [t for t in args.train_tasks.split(",") if t not in prior.info.heldout_tasks]

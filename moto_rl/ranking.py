@@ -13,7 +13,12 @@ Scores (per-token log-probabilities averaged over all tokens of the trajectory):
 * ``"contrast"``: ``conditional + w * (conditional - unconditional)`` with ``w`` the prior's
   ``contrast_weight``: plausible motion that the instruction explains better than "any motion";
 * ``"pmi"``: ``conditional - unconditional`` alone (pointwise mutual information of motion and
-  instruction): how much the instruction explains the motion, whatever its plausibility.
+  instruction): how much the instruction explains the motion, whatever its plausibility;
+* ``"posterior"``: ``log p(instruction | motion)`` among the prior's task instructions, i.e.
+  ``L_instr - logsumexp_k L_k`` with ``L`` the trajectory's summed token log-likelihood under each
+  instruction (a Bayes classifier over tasks; one Moto-GPT pass per task instruction, so about 25x
+  the cost of the others). Best on the training tasks, worse than ``pmi`` on unseen ones
+  (``benchmarks/RESULTS.md``).
 
 Higher is more plausible. The default is the prior's ``score`` (see the README for why).
 """
@@ -28,7 +33,7 @@ import torch
 from moto_rl.data.format import Episode
 from moto_rl.prior import MotoPrior
 
-SCORES = ("conditional", "unconditional", "contrast", "pmi")
+SCORES = ("conditional", "unconditional", "contrast", "pmi", "posterior")
 _PRIORS: dict[str, MotoPrior] = {}
 
 
@@ -126,14 +131,30 @@ def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction
     if score not in SCORES:
         raise ValueError(f"unknown score {score!r}; allowed: {list(SCORES)}")
     instr = prior.instruction(task, instruction)
+    texts = [instr, ""]
+    if score == "posterior":  # the alternatives: every other task instruction the prior knows
+        texts += sorted(set(prior.info.instructions.values()) - {instr})
+        if len(texts) < 3:
+            raise ValueError("score 'posterior' needs other task instructions to compare with; this prior "
+                             "knows none besides the given one")
     results = []
-    for i, (lls, steps) in enumerate(pair_log_likelihoods(trajectories, [instr, ""], prior, batch_size)):
-        c, u = lls
-        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(u))):
+    for i, (lls, steps) in enumerate(pair_log_likelihoods(trajectories, texts, prior, batch_size)):
+        if not np.all(np.isfinite(lls)):
             raise FloatingPointError(f"non-finite log-probability in trajectory {i}")
-        score_value = float(combine_scores(c.mean(), u.mean(), score, prior.info.contrast_weight))
+        c, u = lls[0], lls[1]
+        if score == "posterior":
+            score_value = instruction_posterior(lls, prior.gpt.config.per_latent_motion_len)
+        else:
+            score_value = float(combine_scores(c.mean(), u.mean(), score, prior.info.contrast_weight))
         results.append(TrajectoryScore(score_value, c, u, steps))
     return results
+
+
+def instruction_posterior(lls: np.ndarray, tokens_per_pair: int) -> float:
+    """``lls`` (K + 2, S): per-pair mean token log-likelihoods under [instruction, "", K others] ->
+    log p(instruction | motion) among the K + 1 instructions (uniform prior over them)."""
+    total = tokens_per_pair * np.concatenate([lls[:1], lls[2:]]).sum(-1)  # summed log-lik per instruction
+    return float(total[0] - np.logaddexp.reduce(total))
 
 
 def combine_scores(cond, uncond, score: str, w: float):

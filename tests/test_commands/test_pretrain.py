@@ -64,6 +64,17 @@ def test_rank_api_on_episodes_and_frames(smoke_prior):
     np.testing.assert_allclose(detail[0].conditional, detail[1].conditional, rtol=1e-5)
     pmi = score_trajectories([eps[0]], task="reach", model=str(prior_dir), score="pmi")[0]
     assert pmi.score == pytest.approx(pmi.conditional.mean() - pmi.unconditional.mean(), abs=1e-6)
+    # posterior: log p(instruction | motion) against every other task instruction the prior knows
+    from moto_rl.ranking import get_prior, pair_log_likelihoods
+
+    prior = get_prior(str(prior_dir))
+    instr = prior.instruction("reach")
+    others = sorted(set(prior.info.instructions.values()) - {instr})
+    post = score_trajectories([eps[0]], task="reach", model=prior, score="posterior")[0]
+    lls, _ = pair_log_likelihoods([eps[0]], [instr] + others, prior)[0]
+    total = 8 * lls.sum(-1)
+    assert others and post.score <= 0
+    assert post.score == pytest.approx(total[0] - np.logaddexp.reduce(total), abs=1e-4)
     with pytest.raises(ValueError, match="must be uint8"):
         moto_rl.rank([frames.astype(np.float32)], task="reach", model=str(prior_dir))
     with pytest.raises(ValueError, match=r"shape \(T, 32, 32, 3\)"):
