@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-ALGOS = ("ppo", "sac", "sb3-sac")
+ALGOS = ("ppo", "sac", "sb3-sac", "bc")
 REWARDS = ("moto", "env", "moto+success")
 BC_SCHEDULES = ("constant", "linear", "exp")
 
@@ -103,7 +103,7 @@ class SACConfig:
 @dataclass
 class TrainConfig:
     task: str = field(default="drawer-open", metadata={"help": "Meta-World or dm_control task"})
-    algo: str = field(default="ppo", metadata={"help": "ppo | sac | sb3-sac"})
+    algo: str = field(default="ppo", metadata={"help": "ppo | sac | sb3-sac | bc (imitation-only control)"})
     reward: str = field(default="moto", metadata={"help": "moto | env | moto+success"})
     policy: str = field(default="", metadata={"help": "co-fine-tuned policy folder; empty = fine-tune one first (OUT/policy)"})
     prior: str = field(default="moto-metaworld", metadata={"help": "prior name or folder (reward and fine-tuning)"})
@@ -150,6 +150,8 @@ class TrainConfig:
             raise ValueError(f"unknown reward {self.reward!r}; allowed: {list(REWARDS)}")
         if self.algo == "sb3-sac" and self.reward != "env":
             raise ValueError("the sb3-sac baseline learns from the env reward: pass --reward env")
+        if self.algo == "bc" and not self.imitation.active:
+            raise ValueError("--algo bc trains on the imitation term alone: give it a weight (--bc-weight > 0)")
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -9,6 +9,7 @@ sampler, the frame counter and all RNG states.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import random
@@ -24,6 +25,7 @@ from tqdm import tqdm
 from moto_rl.agents.config import TrainConfig, check_run_config
 from moto_rl.agents.environment import TrainEnv
 from moto_rl.agents.imitation import ImitationTerm
+from moto_rl.agents.imitation_only import ImitationOnly
 from moto_rl.agents.modules import make_actor
 from moto_rl.agents.ppo import PPO
 from moto_rl.agents.report import eval_row, write_report
@@ -36,7 +38,7 @@ from moto_rl.training.checkpoint import (latest_checkpoint, load_model_weights, 
 from moto_rl.training.run_log import RunLogger
 
 logger = logging.getLogger(__name__)
-ALGORITHMS = {"ppo": PPO, "sac": SAC}
+ALGORITHMS = {"ppo": PPO, "sac": SAC, "bc": ImitationOnly}
 
 
 def seed_everything(seed: int) -> None:
@@ -69,7 +71,7 @@ class RLRun:
         state_dim = tenv.observation_spec["observation"].shape[-1]
         self.actor = make_actor(policy, self.instruction, tenv.action_spec)
         self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed)
-        algo_cfg = cfg.ppo if cfg.algo == "ppo" else cfg.sac
+        algo_cfg = cfg.sac if cfg.algo == "sac" else cfg.ppo  # bc follows PPO's update schedule
         self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)
         self.frames = 0
@@ -147,24 +149,27 @@ class RLRun:
         self.policy.eval()  # no dropout: the log-probs of collection and update must agree
         if not self.evals and cfg.eval_episodes:
             self.evaluate()  # the pre-RL policy
-        collector = Collector(self.env.torchrl, self.actor, frames_per_batch=cfg.frames_per_batch,
-                              total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False)
+        collector = None
+        if getattr(self.algo, "collects", True):
+            collector = Collector(self.env.torchrl, self.actor, frames_per_batch=cfg.frames_per_batch,
+                                  total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False)
         if self._rng is not None:
             set_rng_state(self._rng)  # after the collector's construction, as in the unbroken run
         bar = tqdm(total=cfg.frames, initial=self.frames, desc=f"{cfg.algo} {cfg.task}", unit="frame",
                    disable=not cfg.progress, dynamic_ncols=True)
         t0, done = time.time(), self.frames >= cfg.frames
         try:
-            for batch in ([] if done else collector):
-                self.frames += batch.numel()
-                stats = rollout_stats(batch, cfg.max_steps)
+            batches = collector if collector is not None else itertools.repeat(None)  # bc: virtual frames
+            for batch in ([] if done else batches):
+                self.frames += cfg.frames_per_batch if batch is None else batch.numel()
+                stats = {} if batch is None else rollout_stats(batch, cfg.max_steps)
                 metrics = self.algo.update(batch, self.frames)
                 row = {"frames": self.frames, **stats, **metrics}
                 self.log_rows.append(row)
                 self.log({**{f"reward/{k}": v for k, v in stats.items()},
                           **{f"losses/{k}": v for k, v in metrics.items()},
                           "charts/fps": self.frames / max(1e-9, time.time() - t0)})
-                bar.update(batch.numel())
+                bar.update(cfg.frames_per_batch if batch is None else batch.numel())
                 bar.set_postfix(success=f"{stats.get('success_rate', 0):.2f}",
                                 eval=f"{self.evals[-1]['success_rate']:.2f}" if self.evals else "-")
                 done = self.frames >= cfg.frames
@@ -176,7 +181,8 @@ class RLRun:
                     break
         finally:
             bar.close()
-            collector.shutdown()
+            if collector is not None:
+                collector.shutdown()
             self._logger.close()
         return self.report()
 

@@ -5,7 +5,10 @@ every run. Then, with the same frame budget, evaluation cadence and seeds:
 
 * ``ppo``     PPO + imitation, MotoReward only (no env reward): ``moto-rl train --algo ppo``;
 * ``sac``     SAC + imitation, MotoReward only: ``moto-rl train --algo sac``;
-* ``sb3-sac`` stable-baselines3 SAC on the state with the env's dense reward (baseline).
+* ``sb3-sac`` stable-baselines3 SAC on the state with the env's dense reward (baseline);
+* ``bc``      the imitation-only control: PPO's optimizer steps on the imitation term alone, no
+              env steps and no reward (``moto-rl train --algo bc``), so that PPO's gain over it is
+              the reward's doing (add it with ``--algos ppo,sac,sb3-sac,bc``).
 
 The pre-RL success is the starting policy's evaluation (first eval of the PPO runs). Runs resume
 when the benchmark is restarted (``moto-rl train --resume true``), finished ones are skipped. Ends
@@ -84,7 +87,7 @@ def main() -> None:
     print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
     at_budget = {a: float(np.mean([r["evals"][-1]["success_rate"] for r in reps])) for a, reps in reports.items()}
     for algo, v in at_budget.items():
-        name = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env"}[algo]
+        name = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only"}[algo]
         print(f"RESULT {name}_success_at_budget {v:.3f}")
     moto = [v for a, v in at_budget.items() if a in ("ppo", "sac")]
     if moto:
@@ -101,7 +104,8 @@ def plot(reports: dict, path: Path, task: str) -> None:
     for algo, reps in reports.items():
         frames = [e["frames"] for e in reps[0]["evals"]]
         succ = np.array([[e["success_rate"] for e in r["evals"]][:len(frames)] for r in reps])
-        label = f"{algo} ({'env' if algo == 'sb3-sac' else 'MotoReward'} reward, {len(reps)} seeds)"
+        kind = {"sb3-sac": "env reward", "bc": "imitation only, no reward"}.get(algo, "MotoReward")
+        label = f"{algo} ({kind}, {len(reps)} seeds)"
         ax.plot(frames, succ.mean(0), "o-", label=label)
         ax.fill_between(frames, succ.min(0), succ.max(0), alpha=0.2)
     ax.set(xlabel="env frames", ylabel="eval success rate", ylim=(-0.05, 1.05), title=task)

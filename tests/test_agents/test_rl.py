@@ -100,6 +100,24 @@ def test_pure_rl_and_env_reward(assets, tmp_path):
     assert "loss_imitation" not in report["train"][-1]
 
 
+def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
+    """--algo bc: PPO's number of optimizer steps per batch on the imitation term alone, virtual
+    frames (the collector is never built), evaluations on the same cadence."""
+    import torchrl.collectors
+
+    def no_collector(*a, **k):
+        raise AssertionError("bc must not collect")
+
+    monkeypatch.setattr(torchrl.collectors, "Collector", no_collector)
+    report = run(config(assets, tmp_path / "bc", "bc"))
+    row = report["train"][-1]
+    assert "loss_imitation" in row and not any(k in row for k in ("loss_objective", "loss_critic"))
+    assert [e["frames"] for e in report["evals"]] == [0, 16, 32] and report["frames"] == 32
+    before = MotoPolicy.from_pretrained(assets / "policy").state_dict()
+    after = params(tmp_path / "bc")
+    assert any(not torch.equal(before[k], after[k]) for k in after)
+
+
 def test_cli_smoke(assets, tmp_path, capsys):
     from moto_rl.cli import main
 
@@ -124,6 +142,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--bc-weight", "-1"], "bc weight must be >= 0"),
     (["--eval_every", "1500"], "multiple of the ppo frames_per_batch"),
     (["--reward-context", "tumbling"], "unknown reward_context 'tumbling'"),
+    (["--algo", "bc", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"], "--algo bc trains on"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
     from moto_rl.cli import main

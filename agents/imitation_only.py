@@ -1,0 +1,43 @@
+"""The imitation-only control (``--algo bc``): PPO's update schedule with the RL loss left out.
+
+Each "batch" of ``ppo.frames_per_batch`` frames makes as many optimizer steps as a PPO batch does
+(``epochs * frames_per_batch / minibatch_size``), each on the imitation term alone, with PPO's
+policy learning rate and the same imitation weight schedule over frames. No env is stepped: the
+frames are virtual, so that evaluations line up with the PPO runs. What PPO + imitation gains over
+this control is what the reward added.
+"""
+from __future__ import annotations
+
+import torch
+
+from moto_rl.agents.config import PPOConfig
+from moto_rl.agents.imitation import ImitationTerm
+from moto_rl.agents.updates import MeanMetrics, step_with_imitation, trainable
+
+
+class ImitationOnly:
+    name = "bc"
+    collects = False  # the loop advances the frame counter without stepping the env
+
+    def __init__(self, cfg: PPOConfig, actor, policy, state_dim: int, act_dim: int, action_spec,
+                 imitation: ImitationTerm):
+        self.cfg, self.policy, self.imitation = cfg, policy, imitation
+        self.optimizers = {"actor": torch.optim.Adam(trainable(policy), lr=cfg.lr)}
+        self.modules: dict = {}
+
+    @property
+    def steps_per_batch(self) -> int:
+        return self.cfg.epochs * (self.cfg.frames_per_batch // self.cfg.minibatch_size)
+
+    def update(self, batch, frames: int) -> dict[str, float]:
+        means = MeanMetrics()
+        for _ in range(self.steps_per_batch):
+            means.add(step_with_imitation({}, self.imitation, self.policy, frames,
+                                          list(self.optimizers.values()), self.cfg.max_grad_norm))
+        return means.means()
+
+    def extra_save(self, folder) -> None:
+        pass
+
+    def extra_load(self, folder) -> None:
+        pass
