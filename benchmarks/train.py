@@ -13,7 +13,8 @@ every run. Then, with the same frame budget, evaluation cadence and seeds:
 The pre-RL success is the starting policy's evaluation (first eval of the PPO runs). Runs resume
 when the benchmark is restarted (``moto-rl train --resume true``), finished ones are skipped. Ends
 with RESULT lines (success at the budget: the last evaluation at or before ``--frames``, mean over
-seeds; ``moto_reward_success_at_budget`` is the better of PPO and SAC); the plot goes to
+seeds; ``moto_reward_success_at_budget`` is the better of PPO and SAC; ``*_last5_evals`` average
+the last five evaluations of each seed, 50 episodes instead of 10); the plot goes to
 ``OUT/success_vs_frames_<frames>.png``.
 
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
@@ -86,9 +87,13 @@ def main() -> None:
     pre = [r["pre_rl_success"] for r in reports.get("ppo", []) + reports.get("sac", [])]
     print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
     at_budget = {a: float(np.mean([r["evals"][-1]["success_rate"] for r in reps])) for a, reps in reports.items()}
+    # one evaluation is 10 episodes: the mean of the last five per seed is the steadier figure
+    last5 = {a: float(np.mean([[e["success_rate"] for e in r["evals"][-5:]] for r in reps]))
+             for a, reps in reports.items()}
     for algo, v in at_budget.items():
         name = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only"}[algo]
         print(f"RESULT {name}_success_at_budget {v:.3f}")
+        print(f"RESULT {name}_success_last5_evals {last5[algo]:.3f}")
     moto = [v for a, v in at_budget.items() if a in ("ppo", "sac")]
     if moto:
         print(f"RESULT moto_reward_success_at_budget {max(moto):.3f}")
