@@ -2,6 +2,7 @@
 # The recipe: PPO + imitation on the co-fine-tuned Moto policy, MotoReward only, 50k env frames.
 algo: ppo
 reward: moto
+reward_context: chunked   # MotoReward windows: chunked (KV-cached, the ranker's) | sliding
 frames: 50000
 max_steps: 200
 eval_every: 5000
