@@ -137,12 +137,11 @@ class RLRun:
             torch.set_num_threads(cfg.threads)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self._rng = None
-        if cfg.resume:
-            check_run_config(cfg, self.run_dir)
-            self.resume()
-        else:
+        if not cfg.resume:
             refuse_to_overwrite(self.run_dir)
-            check_run_config(cfg, self.run_dir)
+        check_run_config(cfg, self.run_dir)
+        if cfg.resume:
+            self.resume()
         if self._rng is None:
             seed_everything(cfg.seed)
         self._logger = RunLogger(self.run_dir, cfg.wandb, asdict(cfg))

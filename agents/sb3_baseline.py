@@ -116,7 +116,7 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
                 tensorboard_log=str(run_dir / "tb"))
     frames, evals = 0, []
     ckpt = latest_checkpoint(run_dir)
-    if not (cfg.resume and ckpt is not None):
+    if not cfg.resume:
         refuse_to_overwrite(run_dir)
     check_run_config(cfg, run_dir)
     if cfg.resume and ckpt is not None:

@@ -101,7 +101,7 @@ def pair_log_likelihoods(trajectories: Sequence[np.ndarray | Episode], instructi
     lp: list[list[torch.Tensor]] = [[] for _ in instructions]
     for s in range(0, len(windows), batch_size):
         part = windows[s:s + batch_size]
-        feats = _vision(prior, np.stack([w[0] for w in part]))  # encoded once for every instruction
+        feats = gpt.encode_frames(np.stack([w[0] for w in part]))  # encoded once for every instruction
         ids = torch.stack([w[1] for w in part])
         mask = torch.stack([w[2] for w in part]).to(prior.device)
         for k, text in enumerate(instructions):
@@ -114,13 +114,6 @@ def pair_log_likelihoods(trajectories: Sequence[np.ndarray | Episode], instructi
         out.append((np.stack([x[wi:wi + nw].reshape(-1)[:n] for x in per_instr]), steps))
         wi += nw
     return out
-
-
-def _vision(prior: MotoPrior, frames: np.ndarray) -> torch.Tensor:
-    from moto_rl.models.vision import preprocess_frames
-
-    vc = prior.gpt.config.vision
-    return prior.gpt.vision(preprocess_frames(frames, vc.image_size, vc.norm, device=prior.device))
 
 
 def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction: str | None = None,

@@ -105,22 +105,13 @@ class MotionScorer:
         if self.score_kind == "conditional":
             return self._reduce(self.prior.token_log_probs(context_frames, pad, instructions, mask), mask, lengths)
         # one forward pass over [with instruction; without]; the context frames are encoded once
-        feats = self.vision_features(context_frames)
+        feats = self.prior.gpt.encode_frames(context_frames)
         both = self.prior.gpt.log_prob(vision_features=feats.repeat(2, 1, 1),
                                        instructions=list(instructions) + [""] * b,
                                        latent_motion_ids=pad.repeat(2, 1, 1), latent_mask=mask.repeat(2, 1))
         cond = self._reduce(both[:b], mask, lengths)
         uncond = self._reduce(both[b:], mask, lengths)
         return combine_scores(cond, uncond, self.score_kind, self.prior.info.contrast_weight)
-
-    @torch.no_grad()
-    def vision_features(self, frames: np.ndarray) -> torch.Tensor:
-        """uint8 context frames (B, H, W, 3) -> Moto-GPT vision features (B, 1 + P, D)."""
-        from moto_rl.models.vision import preprocess_frames
-
-        gpt = self.prior.gpt
-        vc = gpt.config.vision
-        return gpt.vision(preprocess_frames(frames, vc.image_size, vc.norm, device=self.prior.device))
 
     def _reduce(self, lp: torch.Tensor, mask: torch.Tensor, lengths: torch.Tensor) -> np.ndarray:
         # lp (B, W, 8)
@@ -208,7 +199,7 @@ class EpisodeStreams:
         k = len(envs)
         new = [j for j, e in enumerate(envs) if self.count[e] in (0, self.scorer.window)]
         if new:  # a new window, conditioned on the frame before its first pair
-            feats = self.scorer.vision_features(prev[new])
+            feats = self.scorer.prior.gpt.encode_frames(prev[new])
             reps = 2 if self.contrast else 1
             self.gpt.start(self._rows([envs[j] for j in new]), feats.repeat(reps, 1, 1))
             for j in new:

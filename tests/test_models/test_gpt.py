@@ -15,7 +15,6 @@ from safetensors.torch import load_file
 from moto_rl.models.gpt import (MotoGPT, MotoGPTConfig, TokenLayout, build_attention_mask, filter_logits,
                                 masked_loss, sample_action_motion_mask)
 from moto_rl.models.text_encoder import TextEncoder, TextEncoderConfig
-from moto_rl.models.vision import preprocess_frames
 
 REF_ROOT = Path(os.environ.get("MOTO_REFERENCE_DIR")
                 or Path(__file__).resolve().parents[2].parent / "shared/reference/moto_official")
@@ -297,7 +296,7 @@ def test_streamed_log_probs_equal_the_full_pass() -> None:
     batch, t = tiny_batch(cfg), cfg.sequence_length
     ids = rand_ids(cfg, 3, t)
     full = model.log_prob(latent_motion_ids=ids, **batch)  # (3, T, 8)
-    feats = model.vision(preprocess_frames(batch["first_frames"], 32, cfg.vision.norm))
+    feats = model.encode_frames(batch["first_frames"])
     st = MotionStreams(model, batch["lang_features"], batch["lang_mask"])
     with pytest.raises(RuntimeError, match="not started"):
         st.push(torch.tensor([0]), ids[:1, 0])

@@ -156,6 +156,14 @@ class MotoGPT(nn.Module, PretrainedMixin):
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
 
     # ------------------------------------------------------------------ inputs
+    def encode_frames(self, frames: Frames) -> torch.Tensor:
+        """uint8 first/context frames (B, H, W, 3) -> vision features (B, 1 + P, D)."""
+        if not self.vision.takes_pixels:
+            raise ValueError("the vision encoder is 'precomputed': pass vision_features "
+                             "(B, 1 + P, D) instead of first_frames")
+        cfg = self.config
+        return self.vision(preprocess_frames(frames, cfg.vision.image_size, cfg.vision.norm, device=self.device))
+
     def encode_condition(self, first_frames: Frames | None = None, instructions: list[str] | None = None,
                          *, vision_features: torch.Tensor | None = None,
                          lang_features: torch.Tensor | None = None,
@@ -166,11 +174,7 @@ class MotoGPT(nn.Module, PretrainedMixin):
             if first_frames is None:
                 raise ValueError("Moto-GPT needs the first frame: pass first_frames (uint8 "
                                  "(B, H, W, 3)) or vision_features (B, 1 + P, D)")
-            if not self.vision.takes_pixels:
-                raise ValueError("the vision encoder is 'precomputed': pass vision_features "
-                                 "(B, 1 + P, D) instead of first_frames")
-            pixels = preprocess_frames(first_frames, cfg.vision.image_size, cfg.vision.norm, device=dev)
-            vision_features = self.vision(pixels)  # (B, 1 + P, D)
+            vision_features = self.encode_frames(first_frames)  # (B, 1 + P, D)
         elif first_frames is not None:
             raise ValueError("pass either first_frames or vision_features, not both")
         self.vision.check_features(vision_features, "vision_features")
