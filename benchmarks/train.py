@@ -84,8 +84,10 @@ def main() -> None:
     reports = {a: [dict(r, evals=[e for e in r["evals"] if e["frames"] <= args.frames]) for r in reps]
                for a, reps in reports.items()}
     plot(reports, out / f"success_vs_frames_{args.frames}.png", args.task)
-    pre = [r["pre_rl_success"] for r in reports.get("ppo", []) + reports.get("sac", [])]
-    print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
+    # the Moto start policy's success (the sb3 baseline starts from scratch and has none)
+    pre = [r["pre_rl_success"] for a in ("ppo", "sac", "bc") for r in reports.get(a, [])]
+    if pre:
+        print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
     at_budget = {a: float(np.mean([r["evals"][-1]["success_rate"] for r in reps])) for a, reps in reports.items()}
     # one evaluation is 10 episodes: the mean of the last five per seed is the steadier figure
     last5 = {a: float(np.mean([[e["success_rate"] for e in r["evals"][-5:]] for r in reps]))

@@ -4,8 +4,11 @@ Episodes are tokenised once with the given tokenizer (every frame pair ``dt`` en
 training clips start at any stored frame, take it as the condition ("first") frame, and predict
 the motion tokens of the next ``sequence_length`` steps. With probability
 ``instruction_dropout`` a sample's instruction is replaced by the empty string, so the same model
-also gives the instruction-free likelihood that the ranker contrasts against. Held-out episodes
-give top-1/5/10 motion-token accuracy.
+also gives the instruction-free likelihood that the ranker contrasts against. With
+``instruct="success"`` an episode that never succeeds (random jitter, a noisy expert that fails)
+is always trained without its instruction: it still teaches the model how motion looks, but only
+motion that achieves a task is tied to that task's instruction. Held-out episodes give top-1/5/10
+motion-token accuracy.
 """
 from __future__ import annotations
 
@@ -28,6 +31,7 @@ from moto_rl.utils.io import atomic_write_text
 
 logger = logging.getLogger(__name__)
 NULL_INSTRUCTION = ""
+INSTRUCT = ("all", "success")
 
 
 @dataclass
@@ -40,6 +44,8 @@ class GPTTrainConfig:
     policies: str = ""
     heldout_fraction: float = 0.1
     instruction_dropout: float = field(default=0.1, metadata={"help": "share of samples trained without instruction"})
+    instruct: str = field(default="all", metadata={"help": "episodes trained with their instruction: all | "
+                                                           "success (failed ones get the null instruction)"})
     eval_clips: int = 512
     init_from: str = ""
     model: MotoGPTConfig = field(default_factory=lambda: MotoGPTConfig(act_pred=False))
@@ -49,6 +55,8 @@ class GPTTrainConfig:
     def __post_init__(self) -> None:
         if not 0 <= self.instruction_dropout < 1:
             raise ValueError(f"instruction_dropout must be in [0, 1), got {self.instruction_dropout}")
+        if self.instruct not in INSTRUCT:
+            raise ValueError(f"unknown instruct {self.instruct!r}; allowed: {list(INSTRUCT)}")
 
 
 @torch.no_grad()
@@ -66,10 +74,16 @@ def tokenize_episode(tokenizer: LatentMotionTokenizer, ep: Episode, dt: int, bat
 
 
 class TokenizedClips:
-    """Clips over pre-tokenised episodes: (first frame, instruction, ids (T, 8), mask (T,))."""
+    """Clips over pre-tokenised episodes: (first frame, instruction, ids (T, 8), mask (T,)).
 
-    def __init__(self, episodes: list[Episode], ids: list[np.ndarray], dt: int, steps: int):
+    ``instruct="success"``: clips of episodes that never succeed carry the null instruction."""
+
+    def __init__(self, episodes: list[Episode], ids: list[np.ndarray], dt: int, steps: int, instruct: str = "all"):
+        if instruct not in INSTRUCT:
+            raise ValueError(f"unknown instruct {instruct!r}; allowed: {list(INSTRUCT)}")
         self.episodes, self.ids, self.dt, self.steps = episodes, ids, dt, steps
+        self.instructions = [ep.instruction if instruct == "all" or ep.success else NULL_INSTRUCTION
+                             for ep in episodes]
         self.index = [(e, i) for e, a in enumerate(ids) for i in range(len(a))]
         if not self.index:
             raise ValueError("no clips: episodes are too short for this dt")
@@ -88,7 +102,7 @@ class TokenizedClips:
             ids.append(np.stack([a[r] if v else a[-1] for r, v in zip(rows, valid)]))
             mask.append(np.asarray(valid, np.float32))
             frames.append(ep.frames[i])
-            instr.append(ep.instruction)
+            instr.append(self.instructions[e])
         return {"frames": torch.from_numpy(np.stack(frames)), "instructions": instr,
                 "ids": torch.from_numpy(np.stack(ids).astype(np.int64)),
                 "mask": torch.from_numpy(np.stack(mask))}
@@ -161,8 +175,13 @@ def run(cfg: GPTTrainConfig) -> dict:
     for split in ("train", "heldout"):
         eps = load_episodes(cfg.data, split, cfg.heldout_fraction, tasks=tasks, policies=policies)
         splits[split] = TokenizedClips(eps, tokenize_episodes(tokenizer, eps, cfg.dt), cfg.dt,
-                                       cfg.model.sequence_length)
-        logger.info("gpt %s: %d episodes, %d clips", split, len(eps), len(splits[split]))
+                                       cfg.model.sequence_length, cfg.instruct)
+        unlabelled = sum(i == NULL_INSTRUCTION for i in splits[split].instructions)
+        if split == "train" and unlabelled == len(eps):
+            raise ValueError(f"instruct={cfg.instruct!r} leaves no training episode with an instruction: none of "
+                             f"the {len(eps)} episodes succeeds (dm_control episodes never do); use instruct='all'")
+        logger.info("gpt %s: %d episodes (%d trained without instruction), %d clips", split, len(eps),
+                    unlabelled, len(splits[split]))
     del tokenizer
     model = MotoGPT.from_pretrained(cfg.init_from) if cfg.init_from else MotoGPT(cfg.model)
     model.to(device)

@@ -123,3 +123,34 @@ def test_topk_accuracy():
     logits[0, 0, torch.arange(8), ids[0, 0]] = 5.0
     acc = gpt_train.topk_accuracy(logits, ids, torch.ones(1, 1))
     assert acc["top1"] == 1.0
+
+
+def test_instruct_success_trains_failed_episodes_without_instruction():
+    ok, failed = fake_episode(seed=0), fake_episode(seed=1, policy="random")
+    failed.successes[:] = False
+    ids = [np.zeros((len(ep.frames) - 1, 8), np.int16) for ep in (ok, failed)]
+    every = gpt_train.TokenizedClips([ok, failed], ids, dt=2, steps=2)
+    assert set(every.get(list(range(len(every))))["instructions"]) == {"reach the goal position"}
+    clips = gpt_train.TokenizedClips([ok, failed], ids, dt=2, steps=2, instruct="success")
+    by_episode = {}
+    for j, (e, _) in enumerate(clips.index):
+        by_episode.setdefault(e, set()).add(clips.get([j])["instructions"][0])
+    assert by_episode == {0: {"reach the goal position"}, 1: {gpt_train.NULL_INSTRUCTION}}
+    with pytest.raises(ValueError, match="unknown instruct 'failed'.*'all', 'success'"):
+        gpt_train.TokenizedClips([ok], ids[:1], dt=2, steps=2, instruct="failed")
+    with pytest.raises(ValueError, match="unknown instruct 'x'"):
+        gpt_train.GPTTrainConfig(instruct="x")
+
+
+def test_instruct_success_refuses_data_without_successes(dataset, tmp_path):
+    tokenizer_train.run(tok_cfg(dataset, tmp_path / "tok", steps=2))
+    root = tmp_path / "failures"
+    for s in range(4):
+        ep = moving_episode(s)
+        ep.successes[:] = False
+        write_episode(episode_path(root, "reach", "random", s), ep)
+    cfg = gpt_train.GPTTrainConfig(data=str(root), tokenizer=str(tmp_path / "tok" / "final"), dt=2,
+                                   heldout_fraction=0.2, instruct="success",
+                                   train=TrainerConfig(out=str(tmp_path / "gpt"), steps=1, progress=False))
+    with pytest.raises(ValueError, match="leaves no training episode with an instruction"):
+        gpt_train.run(cfg)
