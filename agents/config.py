@@ -181,18 +181,42 @@ class TrainConfig:
 RUN_CONTROL = ("frames", "resume", "progress", "threads", "wandb", "out", "keep_checkpoints")
 
 
+def uses_prior(cfg: TrainConfig) -> bool:
+    """Whether the run depends on the prior: MotoReward, or co-fine-tuning the start policy from it."""
+    if cfg.algo == "sb3-sac":
+        return False
+    return (cfg.reward != "env" and cfg.algo != "bc") or not cfg.policy
+
+
+def prior_sha256(name_or_path: str) -> str:
+    """SHA-256 of the prior's ``prior.json``, which holds its weights' checksums and score settings:
+    the identity of the reward model, whatever name or folder it is loaded by."""
+    from moto_rl.prior import PRIOR_FILE, resolve_prior_path, sha256
+
+    return sha256(resolve_prior_path(name_or_path) / PRIOR_FILE)
+
+
 def check_run_config(cfg: TrainConfig, run_dir: Path) -> None:
     """Write ``run_dir/run_config.json`` on a run's first start; on a resume, refuse a config that
-    changes the experiment (anything but the run-control fields), naming what differs."""
+    changes the experiment (anything but the run-control fields), naming what differs.
+
+    The prior is compared by content (``prior_sha256``), not by name: a copy of the same prior in
+    another folder resumes, the shipped name after the shipped prior was replaced does not."""
     import json
     from dataclasses import asdict
 
     path = run_dir / "run_config.json"
     now = json.loads(json.dumps(asdict(cfg)))
+    if uses_prior(cfg):
+        now["prior_sha256"] = prior_sha256(cfg.prior)
     if path.is_file():
         before = json.loads(path.read_text())
+        same_prior = "prior_sha256" in before and before.get("prior_sha256") == now.get("prior_sha256")
+        skip = set(RUN_CONTROL) | ({"prior"} if same_prior else set())
+        if "prior_sha256" not in before:  # a run config written before prior identities were recorded
+            skip.add("prior_sha256")
         diff = {k: (before.get(k), now.get(k)) for k in sorted(set(before) | set(now))
-                if k not in RUN_CONTROL and before.get(k) != now.get(k)}
+                if k not in skip and before.get(k) != now.get(k)}
         if diff:
             lines = ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in diff.items())
             raise ValueError(f"{run_dir} was started with another config ({lines}); resume with the same "

@@ -207,3 +207,37 @@ def test_sb3_replay_buffer_restores_into_a_bigger_buffer():
     assert rb.pos == 3 and rb.actions[:4, 0, 0].tolist() == [0, 1, 2, 0]
     with pytest.raises(ValueError, match="buffer_size 2"):
         _load_buffer(Buf(2), saved, pos=0, full=True)
+
+
+def test_resume_compares_the_prior_by_content_not_name(assets, tmp_path):
+    """A copy of the same prior elsewhere resumes; a changed prior under the same name is refused."""
+    import shutil
+
+    from moto_rl.agents.config import check_run_config
+
+    run_dir = tmp_path / "run"
+    check_run_config(config(assets, run_dir), run_dir)
+    recorded = json.loads((run_dir / "run_config.json").read_text())
+    assert len(recorded["prior_sha256"]) == 64
+    copy = tmp_path / "prior_copy"
+    shutil.copytree(assets / "prior", copy)
+    check_run_config(config(assets, run_dir, prior=str(copy), resume=True), run_dir)
+    info = json.loads((copy / "prior.json").read_text())
+    info["reward_score"] = "conditional"
+    (copy / "prior.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match="another config \\(prior_sha256: '"):
+        check_run_config(config(assets, run_dir, prior=str(copy), resume=True), run_dir)
+    # a run config from before prior identities were recorded: compared by name, then backfilled
+    legacy = tmp_path / "legacy"
+    check_run_config(config(assets, legacy), legacy)
+    old = json.loads((legacy / "run_config.json").read_text())
+    del old["prior_sha256"]
+    (legacy / "run_config.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="prior: "):
+        check_run_config(config(assets, legacy, prior=str(copy), resume=True), legacy)
+    check_run_config(config(assets, legacy, resume=True), legacy)
+    assert json.loads((legacy / "run_config.json").read_text())["prior_sha256"] == recorded["prior_sha256"]
+    # the SB3 baseline never reads the prior
+    sb3 = config(assets, tmp_path / "sb3", algo="sb3-sac", reward="env")
+    check_run_config(sb3, tmp_path / "sb3")
+    assert "prior_sha256" not in json.loads((tmp_path / "sb3" / "run_config.json").read_text())
