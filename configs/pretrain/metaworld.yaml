@@ -24,9 +24,10 @@ gpt:
   dt: 8
   heldout_fraction: 0.1
   instruction_dropout: 0.1
+  instruct: success   # episodes that never succeed (random, failed noisy) are trained without instruction
   model: {act_pred: false, sequence_length: 8}
   train: {steps: 3000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false, max_minutes: 40}
   optim: {lr: 0.0005, warmup_steps: 200, weight_decay: 0.0001}
 score: pmi             # ranking: measured best in benchmarks/RESULTS.md
-reward_score: contrast  # MotoReward
+reward_score: pmi       # MotoReward
 contrast_weight: 1.0

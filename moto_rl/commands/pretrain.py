@@ -144,7 +144,8 @@ def run(cfg: PretrainConfig) -> Path:
                      heldout_tasks=heldout, score=cfg.score, reward_score=cfg.reward_score,
                      contrast_weight=cfg.contrast_weight,
                      recipe={"tasks": tasks, "policies": cfg.policies, "frame_step": cfg.collect.frame_step,
-                             "tokenizer_steps": cfg.tokenizer.train.steps, "gpt_steps": cfg.gpt.train.steps})
+                             "tokenizer_steps": cfg.tokenizer.train.steps, "gpt_steps": cfg.gpt.train.steps,
+                             "gpt_instruct": cfg.gpt.instruct})
     MotoPrior(tok, gpt, info).save_pretrained(pkg)
     _mark(pkg, {"prior": str(pkg)})
     logger.info("prior written to %s", pkg)
