@@ -62,16 +62,22 @@ def plot_curves(names, results, path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, (ax, ax_pmi) = plt.subplots(1, 2, figsize=(12, 4.5))
     order = np.argsort([-r.score for r in results])
     for rank_i, i in enumerate(order[:12]):
         r = results[i]
-        ax.plot(r.steps, r.conditional, marker="o", ms=3, label=f"#{rank_i + 1} {names[i]} ({r.score:.2f})")
+        line, = ax.plot(r.steps, r.conditional, marker="o", ms=3, label=f"#{rank_i + 1} {names[i]} ({r.score:.2f})")
+        ax_pmi.plot(r.steps, r.conditional - r.unconditional, marker="o", ms=3, color=line.get_color())
     ax.set_xlabel("env step")
     ax.set_ylabel("mean log-likelihood of the pair's motion tokens")
     ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="lower left", title="rank, trajectory (score)", title_fontsize=7)
+    ax_pmi.axhline(0.0, color="0.5", lw=0.8)
+    ax_pmi.set_xlabel("env step")
+    ax_pmi.set_ylabel("with instruction - without (pmi), per pair")
+    ax_pmi.set_title("how much the instruction explains each pair")
+    for a in (ax, ax_pmi):
+        a.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
