@@ -1,0 +1,100 @@
+"""Does MotoReward tell the RL policy's successful episodes from its failed ones?
+
+The ranking benchmark compares the expert with synthetic failures. RL needs something narrower:
+among the episodes the policy being fine-tuned actually produces, a higher MotoReward return
+should mean more success. This benchmark rolls the start policy out the way RL training does
+(Gaussian actions sampled every env step, fixed-length episodes: success does not end them), and
+scores every episode with each prior given, on the same episodes. An episode's MotoReward return
+with chunked windows is its ranking score times its number of pairs (`moto_rl.rank` with the
+prior's `reward_score`), and all episodes have the same length, so the return is compared through
+that score.
+
+Prints, per prior, the AUC of the return for "succeeded" against "failed" (the probability that a
+random successful episode out-scores a random failed one; 0.5 = no signal) and the mean return of
+each class:
+
+    python benchmarks/reward_alignment.py --policy runs/policy --episodes 30 \
+        --models moto-metaworld,/path/to/another/prior
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import moto_rl
+import moto_rl.envs as E
+from moto_rl.policy import MotoPolicy
+from moto_rl.ranking import get_prior
+
+
+def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):
+    spec = E.get_task(task)
+    text = policy.config.tasks.get(spec.name) or spec.instruction
+    env = E.make(task, image_size=policy.config.image_size, camera=policy.config.camera, max_episode_steps=steps)
+    gen = torch.Generator().manual_seed(seed)
+    out = []
+    try:
+        for e in range(episodes):
+            obs, _ = env.reset(seed=seed + e)
+            frames, success = [obs["pixels"]], False
+            for _ in range(steps):
+                with torch.no_grad():
+                    dist = policy.distribution(obs["pixels"][None], [text])
+                    a = dist.loc + dist.scale * torch.randn(dist.loc.shape, generator=gen)
+                obs, _, terminated, truncated, info = env.step(a[0].numpy())
+                frames.append(obs["pixels"])
+                success = success or bool(info.get("success", False))
+                if terminated or truncated:
+                    break
+            out.append((np.stack(frames), success))
+            print(f"  episode {e}: {'success' if success else 'failed'}", flush=True)
+    finally:
+        env.close()
+    return out
+
+
+def auc(pos: np.ndarray, neg: np.ndarray) -> float:
+    """P(a random positive scores above a random negative), ties count half."""
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    diff = pos[:, None] - neg[None, :]
+    return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--policy", required=True, help="the RL start policy (a MotoPolicy folder)")
+    ap.add_argument("--task", default="drawer-open")
+    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--steps", type=int, default=200, help="episode length (RL training's --max_steps)")
+    ap.add_argument("--seed", type=int, default=5000)
+    ap.add_argument("--models", default="moto-metaworld", help="comma-separated priors (names or folders)")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    t0 = time.time()
+    policy = MotoPolicy.from_pretrained(args.policy).eval()
+    eps = rollouts(policy, args.task, args.episodes, args.seed, args.steps)
+    ok = np.array([s for _, s in eps])
+    print(f"{args.task}: {ok.sum()} of {len(ok)} sampled episodes succeed")
+    for m in args.models.split(","):
+        prior = get_prior(m)
+        score = prior.info.reward_score
+        s = moto_rl.rank([f for f, _ in eps], task=args.task, model=prior, score=score)
+        pairs = (args.steps // prior.dt)
+        a = auc(s[ok], s[~ok])
+        means = {name: float(s[mask].mean() * pairs) if mask.any() else float("nan")
+                 for name, mask in (("succeeded", ok), ("failed", ~ok))}
+        print(f"{m} (reward_score {score}): AUC {a:.3f}; mean return succeeded {means['succeeded']:.3f}, "
+              f"failed {means['failed']:.3f}")
+        print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
+    print(f"RESULT sampled_success_rate {ok.mean():.3f}")
+    print(f"minutes {(time.time() - t0) / 60:.1f}")
+
+
+if __name__ == "__main__":
+    main()
