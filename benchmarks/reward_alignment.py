@@ -11,10 +11,13 @@ that score.
 
 Prints, per prior, the AUC of the return for "succeeded" against "failed" (the probability that a
 random successful episode out-scores a random failed one; 0.5 = no signal) and the mean return of
-each class:
+each class, for the prior's `reward_score` (the RESULT line) and beside it for the other scores:
 
     python benchmarks/reward_alignment.py --policy runs/policy --episodes 30 \
-        --models moto-metaworld,/path/to/another/prior
+        --models moto-metaworld,/path/to/another/prior [--cache runs/alignment_episodes]
+
+``--cache DIR`` keeps the rollouts (``DIR/<task>_<seed>_<steps>.npz``), so another prior or
+score is compared on the very same episodes without the simulator.
 """
 from __future__ import annotations
 
@@ -25,10 +28,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-import moto_rl
 import moto_rl.envs as E
 from moto_rl.policy import MotoPolicy
-from moto_rl.ranking import get_prior
+from moto_rl.ranking import combine_scores, get_prior, score_trajectories
+
+SCORES = ("conditional", "contrast", "pmi")  # MotoReward's scores (moto_rl.reward.REWARD_SCORES)
 
 
 def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):
@@ -74,24 +78,42 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--models", default="moto-metaworld", help="comma-separated priors (names or folders)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--cache", default="", help="episode cache folder ('' = no cache)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     t0 = time.time()
-    policy = MotoPolicy.from_pretrained(args.policy).eval()
-    eps = rollouts(policy, args.task, args.episodes, args.seed, args.steps)
+    cache = Path(args.cache) / f"{args.task}_{args.seed}_{args.steps}.npz" if args.cache else None
+    if cache is not None and cache.is_file():
+        d = np.load(cache)
+        eps = [(d[f"frames_{i}"], bool(d["success"][i])) for i in range(len(d["success"]))][:args.episodes]
+    else:
+        policy = MotoPolicy.from_pretrained(args.policy).eval()
+        eps = rollouts(policy, args.task, args.episodes, args.seed, args.steps)
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cache.with_suffix(".tmp.npz")
+            np.savez_compressed(tmp, success=np.array([s for _, s in eps]),
+                                **{f"frames_{i}": f for i, (f, _) in enumerate(eps)})
+            tmp.replace(cache)
+    if len(eps) < args.episodes:
+        raise ValueError(f"{cache} holds {len(eps)} episodes, fewer than --episodes {args.episodes}")
     ok = np.array([s for _, s in eps])
     print(f"{args.task}: {ok.sum()} of {len(ok)} sampled episodes succeed")
     for m in args.models.split(","):
         prior = get_prior(m)
-        score = prior.info.reward_score
-        s = moto_rl.rank([f for f, _ in eps], task=args.task, model=prior, score=score)
-        pairs = (args.steps // prior.dt)
-        a = auc(s[ok], s[~ok])
-        means = {name: float(s[mask].mean() * pairs) if mask.any() else float("nan")
-                 for name, mask in (("succeeded", ok), ("failed", ~ok))}
-        print(f"{m} (reward_score {score}): AUC {a:.3f}; mean return succeeded {means['succeeded']:.3f}, "
-              f"failed {means['failed']:.3f}")
-        print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
+        res = score_trajectories([f for f, _ in eps], task=args.task, model=prior, score="conditional")
+        pairs = args.steps // prior.dt
+        for score in SCORES:
+            s = np.array([float(combine_scores(r.conditional.mean(), r.unconditional.mean(), score,
+                                               prior.info.contrast_weight)) for r in res])
+            a = auc(s[ok], s[~ok])
+            means = {name: float(s[mask].mean() * pairs) if mask.any() else float("nan")
+                     for name, mask in (("succeeded", ok), ("failed", ~ok))}
+            mark = " (its reward_score)" if score == prior.info.reward_score else ""
+            print(f"{m} {score}{mark}: AUC {a:.3f}; mean return succeeded {means['succeeded']:.3f}, "
+                  f"failed {means['failed']:.3f}")
+            if score == prior.info.reward_score:
+                print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
     print(f"RESULT sampled_success_rate {ok.mean():.3f}")
     print(f"minutes {(time.time() - t0) / 60:.1f}")
 
