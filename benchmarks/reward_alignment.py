@@ -61,6 +61,21 @@ def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int
     return out
 
 
+def save_examples(eps, path: Path, every: int = 25) -> None:
+    """First successful and first failed episode, one frame every ``every`` steps, one row each."""
+    from PIL import Image
+
+    rows = []
+    for want in (True, False):
+        hit = [f for f, ok in eps if ok == want]
+        if hit:
+            rows.append(np.concatenate([hit[0][t] for t in range(0, len(hit[0]), every)], axis=1))
+    width = min(r.shape[1] for r in rows)
+    img = np.concatenate([r[:, :width] for r in rows], axis=0)
+    Image.fromarray(img).resize((img.shape[1] * 2, img.shape[0] * 2), Image.NEAREST).save(path)
+    print(f"wrote {path} (top: first success, bottom: first failure; a frame every {every} steps)")
+
+
 def auc(pos: np.ndarray, neg: np.ndarray) -> float:
     """P(a random positive scores above a random negative), ties count half."""
     if len(pos) == 0 or len(neg) == 0:
@@ -79,6 +94,7 @@ def main() -> None:
     ap.add_argument("--models", default="moto-metaworld", help="comma-separated priors (names or folders)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--cache", default="", help="episode cache folder ('' = no cache)")
+    ap.add_argument("--examples", default="", help="write a strip of a successful and a failed episode here")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     t0 = time.time()
@@ -99,6 +115,8 @@ def main() -> None:
         raise ValueError(f"{cache} holds {len(eps)} episodes, fewer than --episodes {args.episodes}")
     ok = np.array([s for _, s in eps])
     print(f"{args.task}: {ok.sum()} of {len(ok)} sampled episodes succeed")
+    if args.examples:
+        save_examples(eps, Path(args.examples))
     for m in args.models.split(","):
         prior = get_prior(m)
         res = score_trajectories([f for f, _ in eps], task=args.task, model=prior, score="conditional")
