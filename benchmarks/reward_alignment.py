@@ -11,7 +11,8 @@ that score.
 
 Prints, per prior, the AUC of the return for "succeeded" against "failed" (the probability that a
 random successful episode out-scores a random failed one; 0.5 = no signal) and the mean return of
-each class, for the prior's `reward_score` (the RESULT line) and beside it for the other scores:
+each class, for the prior's `reward_score` (the RESULT line) and beside it for the other scores,
+and the AUC of each chunked reward window (8 pairs) alone: where in the episode the signal is.
 
     python benchmarks/reward_alignment.py --policy runs/policy --episodes 30 \
         --models moto-metaworld,/path/to/another/prior [--cache runs/alignment_episodes]
@@ -59,6 +60,14 @@ def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int
     finally:
         env.close()
     return out
+
+
+def window_scores(res, score: str, window: int, prior) -> list[np.ndarray]:
+    """Per episode, the mean score of each chunked reward window (``window`` pairs each)."""
+    n = len(res[0].conditional)
+    return [np.array([float(combine_scores(r.conditional[lo:lo + window].mean(), r.unconditional[lo:lo + window].mean(),
+                                           score, prior.info.contrast_weight)) for r in res])
+            for lo in range(0, n, window)]
 
 
 def save_examples(eps, path: Path, every: int = 25) -> None:
@@ -121,6 +130,7 @@ def main() -> None:
         prior = get_prior(m)
         res = score_trajectories([f for f, _ in eps], task=args.task, model=prior, score="conditional")
         pairs = args.steps // prior.dt
+        window, n = prior.gpt.config.sequence_length, len(res[0].conditional)
         for score in SCORES:
             s = np.array([float(combine_scores(r.conditional.mean(), r.unconditional.mean(), score,
                                                prior.info.contrast_weight)) for r in res])
@@ -131,6 +141,10 @@ def main() -> None:
             print(f"{m} {score}{mark}: AUC {a:.3f}; mean return succeeded {means['succeeded']:.3f}, "
                   f"failed {means['failed']:.3f}")
             if score == prior.info.reward_score:
+                print(f"  per reward window ({window} pairs = {window * prior.dt} env steps): "
+                      + "  ".join(f"steps {w * window * prior.dt}-{min((w + 1) * window, n) * prior.dt}: "
+                                  f"AUC {auc(v[ok], v[~ok]):.2f}"
+                                  for w, v in enumerate(window_scores(res, score, window, prior))))
                 print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
     print(f"RESULT sampled_success_rate {ok.mean():.3f}")
     print(f"minutes {(time.time() - t0) / 60:.1f}")
