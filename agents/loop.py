@@ -160,7 +160,8 @@ class RLRun:
         try:
             batches = collector if collector is not None else itertools.repeat(None)  # bc: virtual frames
             for batch in ([] if done else batches):
-                self.frames += cfg.frames_per_batch if batch is None else batch.numel()
+                n = cfg.frames_per_batch if batch is None else batch.numel()
+                self.frames += n
                 stats = {} if batch is None else rollout_stats(batch, cfg.max_steps)
                 metrics = self.algo.update(batch, self.frames)
                 row = {"frames": self.frames, **stats, **metrics}
@@ -168,7 +169,7 @@ class RLRun:
                 self.log({**{f"reward/{k}": v for k, v in stats.items()},
                           **{f"losses/{k}": v for k, v in metrics.items()},
                           "charts/fps": self.frames / max(1e-9, time.time() - t0)})
-                bar.update(cfg.frames_per_batch if batch is None else batch.numel())
+                bar.update(n)
                 bar.set_postfix(success=f"{stats.get('success_rate', 0):.2f}",
                                 eval=f"{self.evals[-1]['success_rate']:.2f}" if self.evals else "-")
                 done = self.frames >= cfg.frames

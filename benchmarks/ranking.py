@@ -31,7 +31,8 @@ import numpy as np
 
 import moto_rl.envs as E
 from moto_rl.envs.policies import make_policy
-from moto_rl.ranking import SCORES, combine_scores, get_prior, instruction_posterior, pair_log_likelihoods
+from moto_rl.ranking import (SCORES, combine_scores, get_prior, instruction_posterior, pair_log_likelihoods,
+                             scoring_texts)
 
 CLASSES = ("expert", "failed", "noisy", "random")
 CHEAP = [s for s in SCORES if s != "posterior"]  # from the conditional and unconditional curves alone
@@ -102,12 +103,7 @@ def cached_group(env, spec, seed: int, cache: Path | None):
 
 def group_scores(prior, task: str, group: dict, posterior: bool) -> dict[str, dict[str, float]]:
     """score name -> class -> value, from one scoring pass over the group's four trajectories."""
-    instr = prior.instruction(task)
-    texts = [instr, ""]
-    others = []
-    if posterior:
-        others = sorted(set(prior.info.instructions.values()) - {instr})
-        texts += others
+    texts = scoring_texts(prior, prior.instruction(task), posterior)
     lls = pair_log_likelihoods([group[c] for c in CLASSES], texts, prior)
     out: dict[str, dict[str, float]] = {s: {} for s in CHEAP}
     if posterior:

@@ -5,9 +5,9 @@ among the episodes the policy being fine-tuned actually produces, a higher MotoR
 should mean more success. This benchmark rolls the start policy out the way RL training does
 (Gaussian actions sampled every env step, fixed-length episodes: success does not end them), and
 scores every episode with each prior given, on the same episodes. An episode's MotoReward return
-with chunked windows is its ranking score times its number of pairs (`moto_rl.rank` with the
-prior's `reward_score`), and all episodes have the same length, so the return is compared through
-that score.
+with chunked windows is its ranking score times its number of pairs (the ranker's per-pair
+curves, combined with the prior's `reward_score`), and all episodes have the same length, so the
+return is compared through that score.
 
 Prints, per prior, the AUC of the return for "succeeded" against "failed" (the probability that a
 random successful episode out-scores a random failed one; 0.5 = no signal) and the mean return of
@@ -32,8 +32,7 @@ import torch
 import moto_rl.envs as E
 from moto_rl.policy import MotoPolicy
 from moto_rl.ranking import combine_scores, get_prior, score_trajectories
-
-SCORES = ("conditional", "contrast", "pmi")  # MotoReward's scores (moto_rl.reward.REWARD_SCORES)
+from moto_rl.reward import REWARD_SCORES
 
 
 def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):
@@ -62,12 +61,10 @@ def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int
     return out
 
 
-def window_scores(res, score: str, window: int, prior) -> list[np.ndarray]:
-    """Per episode, the mean score of each chunked reward window (``window`` pairs each)."""
-    n = len(res[0].conditional)
-    return [np.array([float(combine_scores(r.conditional[lo:lo + window].mean(), r.unconditional[lo:lo + window].mean(),
-                                           score, prior.info.contrast_weight)) for r in res])
-            for lo in range(0, n, window)]
+def span_scores(res, score: str, prior, lo: int = 0, hi: int | None = None) -> np.ndarray:
+    """Per episode, the score of its pairs ``lo:hi`` (all of them by default)."""
+    return np.array([float(combine_scores(r.conditional[lo:hi].mean(), r.unconditional[lo:hi].mean(),
+                                          score, prior.info.contrast_weight)) for r in res])
 
 
 def save_examples(eps, path: Path, every: int = 25) -> None:
@@ -131,9 +128,8 @@ def main() -> None:
         res = score_trajectories([f for f, _ in eps], task=args.task, model=prior, score="conditional")
         pairs = args.steps // prior.dt
         window, n = prior.gpt.config.sequence_length, len(res[0].conditional)
-        for score in SCORES:
-            s = np.array([float(combine_scores(r.conditional.mean(), r.unconditional.mean(), score,
-                                               prior.info.contrast_weight)) for r in res])
+        for score in REWARD_SCORES:
+            s = span_scores(res, score, prior)
             a = auc(s[ok], s[~ok])
             means = {name: float(s[mask].mean() * pairs) if mask.any() else float("nan")
                      for name, mask in (("succeeded", ok), ("failed", ~ok))}
@@ -144,7 +140,8 @@ def main() -> None:
                 print(f"  per reward window ({window} pairs = {window * prior.dt} env steps): "
                       + "  ".join(f"steps {w * window * prior.dt}-{min((w + 1) * window, n) * prior.dt}: "
                                   f"AUC {auc(v[ok], v[~ok]):.2f}"
-                                  for w, v in enumerate(window_scores(res, score, window, prior))))
+                                  for w, v in enumerate(span_scores(res, score, prior, lo, lo + window)
+                                                        for lo in range(0, n, window))))
                 print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
     print(f"RESULT sampled_success_rate {ok.mean():.3f}")
     print(f"minutes {(time.time() - t0) / 60:.1f}")

@@ -124,12 +124,7 @@ def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction
     if score not in SCORES:
         raise ValueError(f"unknown score {score!r}; allowed: {list(SCORES)}")
     instr = prior.instruction(task, instruction)
-    texts = [instr, ""]
-    if score == "posterior":  # the alternatives: every other task instruction the prior knows
-        texts += sorted(set(prior.info.instructions.values()) - {instr})
-        if len(texts) < 3:
-            raise ValueError("score 'posterior' needs other task instructions to compare with; this prior "
-                             "knows none besides the given one")
+    texts = scoring_texts(prior, instr, posterior=score == "posterior")
     results = []
     for i, (lls, steps) in enumerate(pair_log_likelihoods(trajectories, texts, prior, batch_size)):
         if not np.all(np.isfinite(lls)):
@@ -141,6 +136,18 @@ def score_trajectories(trajectories: Sequence[np.ndarray | Episode], instruction
             score_value = float(combine_scores(c.mean(), u.mean(), score, prior.info.contrast_weight))
         results.append(TrajectoryScore(score_value, c, u, steps))
     return results
+
+
+def scoring_texts(prior: MotoPrior, instr: str, posterior: bool = False) -> list[str]:
+    """The instructions to score under: [instr, ""] and, for the ``posterior`` score, every other task
+    instruction the prior knows (the alternatives of the Bayes classifier)."""
+    texts = [instr, ""]
+    if posterior:
+        texts += sorted(set(prior.info.instructions.values()) - {instr})
+        if len(texts) < 3:
+            raise ValueError("score 'posterior' needs other task instructions to compare with; this prior "
+                             "knows none besides the given one")
+    return texts
 
 
 def instruction_posterior(lls: np.ndarray, tokens_per_pair: int) -> float:
