@@ -49,6 +49,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--reward-context", default="chunked",
                     help="MotoReward windows (chunked | sliding); runs recorded before 2026-12-13 session 3 used sliding")
+    ap.add_argument("--max-steps", type=int, default=200,
+                    help="env steps per episode, in training and in evaluation (a divisor of the algorithms' frames_per_batch)")
     ap.add_argument("--report-only", action="store_true",
                     help="train nothing: report the runs that reached the budget, name the others")
     args = ap.parse_args()
@@ -73,6 +75,7 @@ def main() -> None:
             else:
                 rep = train(TrainConfig(task=args.task, algo=algo, reward="env" if algo == "sb3-sac" else "moto",
                                         policy=policy, prior=args.model, frames=args.frames, seed=seed,
+                                        max_steps=args.max_steps,
                                         eval_every=args.eval_every, ckpt_every=args.eval_every,
                                         eval_episodes=args.eval_episodes, out=str(run_dir),
                                         resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
