@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.agents import TrainConfig
+from moto_rl.agents.config import SACConfig
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 
@@ -51,6 +52,8 @@ def main() -> None:
                     help="MotoReward windows (chunked | sliding); runs recorded before 2026-12-13 session 3 used sliding")
     ap.add_argument("--max-steps", type=int, default=200,
                     help="env steps per episode, in training and in evaluation (a divisor of the algorithms' frames_per_batch)")
+    ap.add_argument("--sac-frames-per-batch", type=int, default=200,
+                    help="SAC's collection batch (a multiple of --max-steps); its updates per batch scale with it")
     ap.add_argument("--report-only", action="store_true",
                     help="train nothing: report the runs that reached the budget, name the others")
     args = ap.parse_args()
@@ -62,6 +65,10 @@ def main() -> None:
         start = TrainConfig(task=args.task, prior=args.model, demo_data=args.data, finetune_steps=args.finetune_steps,
                             out=str(out), threads=args.threads, progress=False)
         policy = str(prepare_policy(start, MotoPrior.from_pretrained(args.model)))
+    # SAC keeps its default update-to-data ratio (50 updates per 200 frames) at any batch size
+    sac = SACConfig(frames_per_batch=args.sac_frames_per_batch,
+                    updates_per_batch=round(SACConfig.updates_per_batch * args.sac_frames_per_batch
+                                            / SACConfig.frames_per_batch))
     reports: dict[str, list[dict]] = {}
     for algo in args.algos.split(","):
         for seed in [int(s) for s in args.seeds.split(",")]:
@@ -75,7 +82,7 @@ def main() -> None:
             else:
                 rep = train(TrainConfig(task=args.task, algo=algo, reward="env" if algo == "sb3-sac" else "moto",
                                         policy=policy, prior=args.model, frames=args.frames, seed=seed,
-                                        max_steps=args.max_steps,
+                                        max_steps=args.max_steps, sac=sac,
                                         eval_every=args.eval_every, ckpt_every=args.eval_every,
                                         eval_episodes=args.eval_episodes, out=str(run_dir),
                                         resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
