@@ -18,7 +18,8 @@ the last five evaluations of each seed, 50 episodes instead of 10); the plot goe
 ``OUT/success_vs_frames_<frames>.png``.
 
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
-        [--eval-every 5000] [--eval-episodes 10] [--threads 1]
+        [--eval-every 5000] [--eval-episodes 10] [--threads 1] [--max-steps 200]
+        [--set ppo.lmbda=1.0 --set ...]   # any other `moto-rl train` setting, for every run
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.agents import TrainConfig
-from moto_rl.agents.config import SACConfig
+from moto_rl.config import load_config, parse_value
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 
@@ -52,8 +53,9 @@ def main() -> None:
                     help="MotoReward windows (chunked | sliding); runs recorded before 2026-12-13 session 3 used sliding")
     ap.add_argument("--max-steps", type=int, default=200,
                     help="env steps per episode, in training and in evaluation (a divisor of the algorithms' frames_per_batch)")
-    ap.add_argument("--sac-frames-per-batch", type=int, default=200,
-                    help="SAC's collection batch (a multiple of --max-steps); its updates per batch scale with it")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="any other `moto-rl train` setting for every run, dotted keys allowed "
+                         "(e.g. ppo.lmbda=1.0, sac.frames_per_batch=250); repeatable")
     ap.add_argument("--report-only", action="store_true",
                     help="train nothing: report the runs that reached the budget, name the others")
     args = ap.parse_args()
@@ -65,10 +67,12 @@ def main() -> None:
         start = TrainConfig(task=args.task, prior=args.model, demo_data=args.data, finetune_steps=args.finetune_steps,
                             out=str(out), threads=args.threads, progress=False)
         policy = str(prepare_policy(start, MotoPrior.from_pretrained(args.model)))
-    # SAC keeps its default update-to-data ratio (50 updates per 200 frames) at any batch size
-    sac = SACConfig(frames_per_batch=args.sac_frames_per_batch,
-                    updates_per_batch=round(SACConfig.updates_per_batch * args.sac_frames_per_batch
-                                            / SACConfig.frames_per_batch))
+    sets = {}
+    for item in args.set:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise SystemExit(f"--set takes KEY=VALUE, got {item!r}")
+        sets[key] = parse_value(value)
     reports: dict[str, list[dict]] = {}
     for algo in args.algos.split(","):
         for seed in [int(s) for s in args.seeds.split(",")]:
@@ -80,14 +84,13 @@ def main() -> None:
                 print(f"{algo} seed {seed}: not at {args.frames} frames yet (left out)", flush=True)
                 continue
             else:
-                rep = train(TrainConfig(task=args.task, algo=algo, reward="env" if algo == "sb3-sac" else "moto",
-                                        policy=policy, prior=args.model, frames=args.frames, seed=seed,
-                                        max_steps=args.max_steps, sac=sac,
-                                        eval_every=args.eval_every, ckpt_every=args.eval_every,
-                                        eval_episodes=args.eval_episodes, out=str(run_dir),
-                                        resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
-                                        reward_context=args.reward_context,
-                                        progress=False, demo_data=args.data))
+                run = dict(task=args.task, algo=algo, reward="env" if algo == "sb3-sac" else "moto",
+                           policy=policy, prior=args.model, frames=args.frames, seed=seed,
+                           max_steps=args.max_steps, eval_every=args.eval_every, ckpt_every=args.eval_every,
+                           eval_episodes=args.eval_episodes, out=str(run_dir),
+                           resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
+                           reward_context=args.reward_context, progress=False, demo_data=args.data)
+                rep = train(load_config(TrainConfig, overrides={**run, **sets}))
             reports.setdefault(algo, []).append(rep)
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
     # a run extended past this budget (a later, longer benchmark) is read at the budget
