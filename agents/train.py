@@ -44,6 +44,27 @@ def prepare_policy(cfg: TrainConfig, prior) -> Path:
     return out / "final"
 
 
+def horizon_warning(max_steps: int, reward: str, demo_lengths: list[int]) -> str | None:
+    """A warning when the episode length does not fit the task's expert demos, else None.
+
+    Shorter than the longest demo: the policy may not have time to succeed. With MotoReward, more
+    than 1.5x the longest demo: the prior's training episodes end shortly after success, so it
+    scores the motion after success as unexplained and the return stops telling successes from
+    failures (``benchmarks/reward_alignment.py``: AUC 0.52 at 200 steps, 0.835 at 125 on drawer-open).
+    """
+    if not demo_lengths:
+        return None
+    longest = max(demo_lengths)
+    if max_steps < longest:
+        return (f"max_steps {max_steps} is shorter than the longest expert demo ({longest} env steps): "
+                f"the policy may not have time to succeed")
+    if reward != "env" and max_steps > 1.5 * longest:
+        return (f"max_steps {max_steps} is more than 1.5x the longest expert demo ({longest} env steps): "
+                f"MotoReward scores the motion after success, which the prior never saw, and its return "
+                f"then hardly tells successes from failures; about {round(1.15 * longest)} fits this task")
+    return None
+
+
 def demo_clips(cfg: TrainConfig, policy, prior):
     from moto_rl.policy import DemoClips
     from moto_rl.training.gpt_train import tokenize_episodes
@@ -72,7 +93,10 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
     if policy.config.image_size != prior.info.image_size or policy.config.dt != prior.dt:
         raise ValueError(f"the policy reads {policy.config.image_size}px frames at dt={policy.config.dt} but the "
                          f"prior {cfg.prior} uses {prior.info.image_size}px at dt={prior.dt}")
-    report = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior)).fit()
+    clips = demo_clips(cfg, policy, prior)
+    if clips is not None and (msg := horizon_warning(cfg.max_steps, cfg.reward, [e.length for e in clips.episodes])):
+        logger.warning(msg)
+    report = RLRun(cfg, policy, prior, clips).fit()
     print(f"{cfg.algo} {cfg.task}: success {report['pre_rl_success']} before RL -> {report['final_success']} "
           f"after {report['frames']} frames ({Path(cfg.out) / 'report.json'}, {Path(cfg.out) / 'success.png'})")
     return report

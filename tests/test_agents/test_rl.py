@@ -165,6 +165,16 @@ def test_bc_schedules():
     assert ImitationConfig(schedule="constant").weight_at(10**6) == 1.0
 
 
+def test_horizon_warning_names_the_demo_length():
+    from moto_rl.agents.train import horizon_warning
+
+    assert horizon_warning(125, "moto", [102, 108]) is None
+    assert "shorter than the longest expert demo (108" in horizon_warning(100, "moto", [102, 108])
+    assert "more than 1.5x the longest expert demo (108" in horizon_warning(200, "moto", [102, 108])
+    assert horizon_warning(200, "env", [102, 108]) is None  # the env reward has no such horizon
+    assert horizon_warning(200, "moto", []) is None
+
+
 def test_without_policy_it_cofinetunes_one_first(assets, tmp_path):
     """The headline path: no --policy -> demos -> co-fine-tuning into OUT/policy -> RL."""
     out = tmp_path / "fresh"
