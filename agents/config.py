@@ -13,6 +13,8 @@ from pathlib import Path
 ALGOS = ("ppo", "sac", "sb3-sac", "bc")
 REWARDS = ("moto", "env", "moto+success")
 BC_SCHEDULES = ("constant", "linear", "exp")
+STD_LR_HELP = ("learning rate of the action std (the policy's log_std); 0 = the policy's lr. At the "
+               "fine-tuning lr the std hardly moves in a run, so exploration noise stays at its initial value")
 
 
 @dataclass
@@ -68,10 +70,13 @@ class PPOConfig:
     entropy_coeff: float = 1e-3
     critic_coeff: float = 0.5
     lr: float = field(default=3e-5, metadata={"help": "policy learning rate"})
+    std_lr: float = field(default=0.0, metadata={"help": STD_LR_HELP})
     critic_lr: float = 3e-4
     max_grad_norm: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.std_lr < 0:
+            raise ValueError(f"ppo std_lr must be >= 0, got {self.std_lr}")
         if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:
             raise ValueError("ppo frames_per_batch, epochs and minibatch_size must be >= 1")
         if self.frames_per_batch % self.minibatch_size:
@@ -90,10 +95,13 @@ class SACConfig:
     tau: float = 0.005
     alpha_init: float = 0.02
     lr: float = field(default=3e-5, metadata={"help": "policy learning rate"})
+    std_lr: float = field(default=0.0, metadata={"help": STD_LR_HELP})
     critic_lr: float = 3e-4
     max_grad_norm: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.std_lr < 0:
+            raise ValueError(f"sac std_lr must be >= 0, got {self.std_lr}")
         if min(self.frames_per_batch, self.updates_per_batch, self.buffer_size, self.batch_size) < 1:
             raise ValueError("sac frames_per_batch, updates_per_batch, buffer_size and batch_size must be >= 1")
         if not 0 < self.tau <= 1:
@@ -211,6 +219,13 @@ def check_run_config(cfg: TrainConfig, run_dir: Path) -> None:
         now["prior_sha256"] = prior_sha256(cfg.prior)
     if path.is_file():
         before = json.loads(path.read_text())
+        # a setting added after the run started compares as its default, which keeps the old behaviour
+        defaults = json.loads(json.dumps(asdict(type(cfg)())))
+        for k, v in defaults.items():
+            if k not in before:
+                before[k] = v
+            elif isinstance(v, dict) and isinstance(before[k], dict):
+                before[k] = {**v, **before[k]}
         same_prior = "prior_sha256" in before and before.get("prior_sha256") == now.get("prior_sha256")
         skip = set(RUN_CONTROL) | ({"prior"} if same_prior else set())
         if "prior_sha256" not in before:  # a run config written before prior identities were recorded

@@ -8,11 +8,10 @@ this control is what the reward added.
 """
 from __future__ import annotations
 
-import torch
 
 from moto_rl.agents.config import PPOConfig
 from moto_rl.agents.imitation import ImitationTerm
-from moto_rl.agents.updates import MeanMetrics, step_with_imitation, trainable
+from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation
 
 
 class ImitationOnly:
@@ -22,7 +21,7 @@ class ImitationOnly:
     def __init__(self, cfg: PPOConfig, actor, policy, state_dim: int, act_dim: int, action_spec,
                  imitation: ImitationTerm):
         self.cfg, self.policy, self.imitation = cfg, policy, imitation
-        self.optimizers = {"actor": torch.optim.Adam(trainable(policy), lr=cfg.lr)}
+        self.optimizers = {"actor": actor_optimizer(policy, cfg.lr, cfg.std_lr)}
         self.modules: dict = {}
 
     @property

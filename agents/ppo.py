@@ -9,7 +9,7 @@ from torchrl.objectives.value import GAE
 from moto_rl.agents.config import PPOConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_value
-from moto_rl.agents.updates import MeanMetrics, step_with_imitation, trainable
+from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation, trainable
 
 
 class PPO:
@@ -23,7 +23,7 @@ class PPO:
         self.loss = ClipPPOLoss(actor, self.critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
                                 critic_coeff=cfg.critic_coeff, normalize_advantage=True,
                                 loss_critic_type="smooth_l1")
-        self.optimizers = {"actor": torch.optim.Adam(trainable(policy), lr=cfg.lr),
+        self.optimizers = {"actor": actor_optimizer(policy, cfg.lr, cfg.std_lr),
                            "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr)}
         self.modules = {"critic": self.critic}
 

@@ -12,7 +12,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from moto_rl.agents.config import SACConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
-from moto_rl.agents.updates import MeanMetrics, step_with_imitation, trainable
+from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation
 
 STORED_KEYS = ("pixels", "observation", "action", ("next", "pixels"), ("next", "observation"),
                ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
@@ -32,7 +32,7 @@ class SAC:
         self.buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), sampler=RandomSampler(),
                                    batch_size=cfg.batch_size)
         q_params = list(self.loss.qvalue_network_params.values(True, True))
-        self.actor_opt = torch.optim.Adam(trainable(policy), lr=cfg.lr)
+        self.actor_opt = actor_optimizer(policy, cfg.lr, cfg.std_lr)
         self.critic_opt = torch.optim.Adam(q_params, lr=cfg.critic_lr)
         self.alpha_opt = torch.optim.Adam([self.loss.log_alpha], lr=cfg.critic_lr)
         self.modules = {"loss": self.loss}

@@ -9,6 +9,16 @@ def trainable(module: nn.Module) -> list[nn.Parameter]:
     return [p for p in module.parameters() if p.requires_grad]
 
 
+def actor_optimizer(policy: nn.Module, lr: float, std_lr: float = 0.0) -> torch.optim.Adam:
+    """Adam over the policy's trainable weights; its ``log_std`` (the actor's exploration noise) gets
+    ``std_lr`` when that is > 0, the weights' ``lr`` otherwise."""
+    std = getattr(policy, "log_std", None)
+    if not std_lr or std is None or not std.requires_grad:
+        return torch.optim.Adam(trainable(policy), lr=lr)
+    rest = [p for p in trainable(policy) if p is not std]
+    return torch.optim.Adam([{"params": rest, "lr": lr}, {"params": [std], "lr": std_lr}])
+
+
 def optimizer_step(optimizers: list[torch.optim.Optimizer], loss: torch.Tensor, max_grad_norm: float) -> float:
     """Backward ``loss``; clip each optimizer's gradients to ``max_grad_norm``; step them all.
 

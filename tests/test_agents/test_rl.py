@@ -175,6 +175,32 @@ def test_horizon_warning_names_the_demo_length():
     assert horizon_warning(200, "moto", []) is None
 
 
+def test_the_action_std_gets_its_own_learning_rate(assets):
+    from moto_rl.agents.updates import actor_optimizer
+
+    policy = MotoPolicy.from_pretrained(assets / "policy")
+    assert [g["lr"] for g in actor_optimizer(policy, 1e-5).param_groups] == [1e-5]
+    groups = actor_optimizer(policy, 1e-5, std_lr=1e-2).param_groups
+    assert [g["lr"] for g in groups] == [1e-5, 1e-2] and groups[1]["params"] == [policy.log_std]
+    assert sum(len(g["params"]) for g in groups) == sum(1 for p in policy.parameters() if p.requires_grad)
+    with pytest.raises(ValueError, match="ppo std_lr must be >= 0"):
+        PPOConfig(std_lr=-1.0)
+
+
+def test_a_setting_added_after_a_run_started_resumes_at_its_default(assets, tmp_path):
+    from moto_rl.agents.config import check_run_config
+
+    run_dir = tmp_path / "run"
+    check_run_config(config(assets, run_dir), run_dir)
+    old = json.loads((run_dir / "run_config.json").read_text())
+    del old["ppo"]["std_lr"], old["success_bonus"]  # as written before these settings existed
+    (run_dir / "run_config.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="another config \\(ppo: "):
+        check_run_config(config(assets, run_dir, resume=True,
+                                ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, std_lr=0.01)), run_dir)
+    check_run_config(config(assets, run_dir, resume=True), run_dir)
+
+
 def test_without_policy_it_cofinetunes_one_first(assets, tmp_path):
     """The headline path: no --policy -> demos -> co-fine-tuning into OUT/policy -> RL."""
     out = tmp_path / "fresh"
