@@ -4,10 +4,11 @@ algo: ppo
 reward: moto
 reward_context: chunked   # MotoReward windows: chunked (KV-cached, the ranker's) | sliding
 frames: 50000
-max_steps: 200
-eval_every: 5000
+max_steps: 125   # about the expert's episode (drawer-open: 102-108 env steps) + 15%: the prior never saw
+                 # motion long after success, and over 200 steps its return stops telling success apart
+eval_every: 4000
 eval_episodes: 10
-ckpt_every: 5000
+ckpt_every: 4000
 finetune_steps: 1500
 bc_weight: 1.0
 bc_final: 0.1
@@ -16,15 +17,16 @@ bc_decay_frames: 50000
 motion_weight: 0.1
 demos: 10
 ppo:
-  frames_per_batch: 1000
+  frames_per_batch: 2000   # 16 episodes per update
+  lmbda: 1.0               # episode-level credit: the reward's signal comes where the drawer opens
   epochs: 4
   minibatch_size: 100
   lr: 3.0e-5
   critic_lr: 3.0e-4
   entropy_coeff: 1.0e-3
 sac:
-  frames_per_batch: 200
-  updates_per_batch: 50
+  frames_per_batch: 250    # two 125-step episodes
+  updates_per_batch: 62    # ~0.25 updates per frame, as with the dataclass default 50 per 200
   warmup_frames: 1000
   batch_size: 64
   lr: 3.0e-5
