@@ -8,7 +8,6 @@ this control is what the reward added.
 """
 from __future__ import annotations
 
-
 from moto_rl.agents.config import PPOConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation

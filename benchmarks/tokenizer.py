@@ -16,7 +16,7 @@ import time
 import numpy as np
 import torch
 
-from moto_rl.config import load_config
+from moto_rl.config import load_config, parse_overrides
 from moto_rl.data.dataset import FramePairDataset, load_episodes
 from moto_rl.models.tokenizer import LatentMotionTokenizer
 from moto_rl.training import tokenizer_train as tt
@@ -55,11 +55,7 @@ def main() -> None:
         overrides = {"data": args.data, "dt": args.dt, "train.out": args.out, "train.steps": args.steps,
                      "train.max_minutes": args.minutes, "train.threads": args.threads,
                      "train.progress": False, "train.eval_every": 1000, "train.ckpt_every": 250}
-        for kv in args.set:
-            k, v = kv.split("=", 1)
-            from moto_rl.config import parse_value
-
-            overrides[k] = parse_value(v)
+        overrides.update(parse_overrides(args.set))
         cfg = load_config(tt.TokenizerTrainConfig, None, overrides)
         t0 = time.time()
         tt.run(cfg)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.agents import TrainConfig
-from moto_rl.config import load_config, parse_value
+from moto_rl.config import load_config, parse_overrides
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 
@@ -67,12 +67,7 @@ def main() -> None:
         start = TrainConfig(task=args.task, prior=args.model, demo_data=args.data, finetune_steps=args.finetune_steps,
                             out=str(out), threads=args.threads, progress=False)
         policy = str(prepare_policy(start, MotoPrior.from_pretrained(args.model)))
-    sets = {}
-    for item in args.set:
-        key, eq, value = item.partition("=")
-        if not eq or not key:
-            raise SystemExit(f"--set takes KEY=VALUE, got {item!r}")
-        sets[key] = parse_value(value)
+    sets = parse_overrides(args.set)
     reports: dict[str, list[dict]] = {}
     for algo in args.algos.split(","):
         for seed in [int(s) for s in args.seeds.split(",")]:

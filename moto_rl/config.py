@@ -115,6 +115,17 @@ def parse_value(text: str) -> Any:
     return yaml.safe_load(text) if text != "" else ""
 
 
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["ppo.lmbda=1.0", "steps=5"]`` -> ``{"ppo.lmbda": 1.0, "steps": 5}`` for :func:`load_config`."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"a config override takes KEY=VALUE (dotted keys allowed), got {item!r}")
+        out[key] = parse_value(value)
+    return out
+
+
 def load_config(cls: type[T], preset: str | None = None, overrides: dict[str, Any] | None = None) -> T:
     """Defaults <- YAML preset <- overrides (dotted keys allowed)."""
     base = to_dict(cls())

@@ -3,7 +3,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from moto_rl.config import add_config_arguments, config_from_args, find_preset, load_config
+from moto_rl.config import add_config_arguments, config_from_args, find_preset, load_config, parse_overrides
 
 
 @dataclass
@@ -74,3 +74,9 @@ def test_command_presets_are_the_cli_defaults(monkeypatch):
         assert got == load_config(cls, name)
         flagged = config_from_args(cls, parser.parse_args(["--task", "door-open"]), default_preset=name)
         assert flagged.task == "door-open"
+
+
+def test_key_value_overrides_parse_like_yaml_and_name_a_bad_item():
+    assert parse_overrides(["ppo.lmbda=1.0", "steps=5", "name=a=b"]) == {"ppo.lmbda": 1.0, "steps": 5, "name": "a=b"}
+    with pytest.raises(ValueError, match="KEY=VALUE.*'lmbda'"):
+        parse_overrides(["lmbda"])
