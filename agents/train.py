@@ -65,6 +65,25 @@ def horizon_warning(max_steps: int, reward: str, demo_lengths: list[int]) -> str
     return None
 
 
+def recorded_demo_lengths(data: str | Path, task: str) -> list[int]:
+    """Lengths of the successful expert demos of ``task`` under ``data``, read from their metadata
+    only (no frames decompressed); empty when the folder holds none. For the horizon warning in
+    runs that load no demos (pure RL)."""
+    from moto_rl.data import EpisodeError, iter_episode_paths, read_meta
+
+    if not Path(data).is_dir():
+        return []
+    lengths = []
+    for path in iter_episode_paths(data, tasks=[task], policies=["expert"]):
+        try:
+            meta = read_meta(path)
+        except EpisodeError:
+            continue
+        if meta.get("success") and "length" in meta:
+            lengths.append(int(meta["length"]))
+    return lengths
+
+
 def demo_clips(cfg: TrainConfig, policy, prior):
     from moto_rl.policy import DemoClips
     from moto_rl.training.gpt_train import tokenize_episodes
@@ -94,7 +113,9 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
         raise ValueError(f"the policy reads {policy.config.image_size}px frames at dt={policy.config.dt} but the "
                          f"prior {cfg.prior} uses {prior.info.image_size}px at dt={prior.dt}")
     clips = demo_clips(cfg, policy, prior)
-    if clips is not None and (msg := horizon_warning(cfg.max_steps, cfg.reward, [e.length for e in clips.episodes])):
+    lengths = ([e.length for e in clips.episodes] if clips is not None
+               else recorded_demo_lengths(cfg.demo_data, get_task(cfg.task).name))
+    if msg := horizon_warning(cfg.max_steps, cfg.reward, lengths):
         logger.warning(msg)
     report = RLRun(cfg, policy, prior, clips).fit()
     print(f"{cfg.algo} {cfg.task}: success {report['pre_rl_success']} before RL -> {report['final_success']} "

@@ -175,6 +175,17 @@ def test_horizon_warning_names_the_demo_length():
     assert horizon_warning(200, "moto", []) is None
 
 
+def test_pure_rl_runs_read_the_demo_lengths_from_metadata(assets, tmp_path):
+    from moto_rl.agents.train import recorded_demo_lengths
+    from moto_rl.data import read_episode
+
+    on_disk = sorted(p for p in (assets / "demos" / "reach" / "expert").glob("*.npz"))
+    expected = [read_episode(p).length for p in on_disk if read_episode(p).success]
+    assert expected and recorded_demo_lengths(assets / "demos", "reach") == expected
+    assert recorded_demo_lengths(assets / "demos", "drawer-open") == []
+    assert recorded_demo_lengths(tmp_path / "none", "reach") == []
+
+
 def test_the_action_std_gets_its_own_learning_rate(assets):
     from moto_rl.agents.updates import actor_optimizer
 
