@@ -12,6 +12,7 @@ from pathlib import Path
 
 ALGOS = ("ppo", "sac", "sb3-sac", "bc")
 REWARDS = ("moto", "env", "moto+success")
+PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
 STD_LR_HELP = ("learning rate of the action std (the policy's log_std); 0 = the policy's lr. At the "
                "fine-tuning lr the std hardly moves in a run, so exploration noise stays at its initial value")
@@ -130,6 +131,10 @@ class TrainConfig:
     wandb: bool = field(default=False, metadata={"help": "also log to wandb (offline unless WANDB_MODE says otherwise)"})
     threads: int = field(default=0, metadata={"help": "torch threads; 0 = torch's default"})
     progress: bool = True
+    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16: bf16 autocast for the Moto policy's passes in "
+                                                             "collection and updates (faster on CPUs with AMX or "
+                                                             "AVX512-BF16 and on GPUs); MotoReward, critics and "
+                                                             "evaluation stay fp32"})
     finetune_steps: int = field(default=1500, metadata={"help": "co-fine-tuning steps when no --policy is given"})
     bc_weight: float = field(default=1.0, metadata={"help": "imitation (action) loss weight at the start; 0 with --bc-final 0 = pure RL"})
     bc_final: float = field(default=0.1, metadata={"help": "imitation weight at the end of the decay"})
@@ -156,6 +161,8 @@ class TrainConfig:
             raise ValueError(f"unknown algo {self.algo!r}; allowed: {list(ALGOS)}")
         if self.reward not in REWARDS:
             raise ValueError(f"unknown reward {self.reward!r}; allowed: {list(REWARDS)}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {self.precision!r}; allowed: {list(PRECISIONS)}")
         if self.algo == "sb3-sac" and self.reward != "env":
             raise ValueError("the sb3-sac baseline learns from the env reward: pass --reward env")
         if self.algo == "bc" and not self.imitation.active:

@@ -11,14 +11,15 @@ from __future__ import annotations
 import torch
 
 from moto_rl.agents.config import ImitationConfig
+from moto_rl.agents.modules import policy_autocast
 from moto_rl.policy import DemoClips, MotoPolicy
 
 
 class ImitationTerm:
-    def __init__(self, cfg: ImitationConfig, clips: DemoClips | None, seed: int):
+    def __init__(self, cfg: ImitationConfig, clips: DemoClips | None, seed: int, precision: str = "fp32"):
         if cfg.active and clips is None:
             raise ValueError("the imitation term is on but no demos were given")
-        self.cfg, self.clips = cfg, clips
+        self.cfg, self.clips, self.precision = cfg, clips, precision
         self.generator = torch.Generator().manual_seed(seed + 12345)
 
     def loss(self, policy: MotoPolicy, frames: int) -> tuple[torch.Tensor | None, dict[str, float]]:
@@ -27,13 +28,14 @@ class ImitationTerm:
         if self.clips is None or (w == 0 and mw == 0):
             return None, {"bc_weight": w}
         idx = torch.randint(0, len(self.clips), (self.cfg.batch_size,), generator=self.generator).tolist()
-        out = policy.demo_forward(self.clips.get(idx), self.generator)
+        with policy_autocast(policy, self.precision):
+            out = policy.demo_forward(self.clips.get(idx), self.generator)
         c = policy.gpt.config
-        action = c.arm_loss_weight * out.loss_arm + c.gripper_loss_weight * out.loss_gripper
+        action = c.arm_loss_weight * out.loss_arm.float() + c.gripper_loss_weight * out.loss_gripper.float()
         total = w * action
         metrics = {"bc_weight": w, "bc_action": action.item()}
         if out.loss_motion is not None and mw > 0:
-            total = total + mw * out.loss_motion
+            total = total + mw * out.loss_motion.float()
             metrics["bc_motion_ce"] = out.loss_motion.item()
         return total, metrics
 

@@ -69,8 +69,8 @@ class RLRun:
                             cfg.reward_context)
         tenv = self.env.torchrl
         state_dim = tenv.observation_spec["observation"].shape[-1]
-        self.actor = make_actor(policy, self.instruction, tenv.action_spec)
-        self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed)
+        self.actor = make_actor(policy, self.instruction, tenv.action_spec, cfg.precision)
+        self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed, cfg.precision)
         algo_cfg = cfg.sac if cfg.algo == "sac" else cfg.ppo  # bc follows PPO's update schedule
         self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)

@@ -3,7 +3,10 @@
 The actor reads ``"pixels"`` (what the policy was co-fine-tuned on) and writes ``loc``/``scale``
 of an independent Normal; samples go to the env unclipped (the env clips to [-1, 1]), so the
 log-probabilities are those of the actions taken. The critics read the simulator ``"state"``
-(privileged information, used only for training: the policy never sees it).
+(privileged information, used only for training: the policy never sees it). With precision
+``bf16`` the policy's batched passes (updates, SAC targets) run under ``torch.autocast`` (weights,
+gradients and outputs stay fp32); passes on fewer than ``BF16_MIN_BATCH`` frames, such as a
+collection step, stay fp32, where bf16 is slower (``benchmarks/precision.py``).
 """
 from __future__ import annotations
 
@@ -15,23 +18,34 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOpe
 from moto_rl.policy import MotoPolicy
 
 
+BF16_MIN_BATCH = 8
+
+
+def policy_autocast(policy: MotoPolicy, precision: str) -> torch.autocast:
+    """The autocast context for the policy's forward and backward passes at ``precision``."""
+    return torch.autocast(policy.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
 class MotoActorNet(nn.Module):
     """pixels (..., H, W, 3) uint8 -> (loc, scale) (..., act_dim), for one fixed instruction."""
 
-    def __init__(self, policy: MotoPolicy, instruction: str):
+    def __init__(self, policy: MotoPolicy, instruction: str, precision: str = "fp32"):
         super().__init__()
-        self.policy, self.instruction = policy, instruction
+        self.policy, self.instruction, self.precision = policy, instruction, precision
         policy.lang_features([instruction])  # load the text encoder and cache the instruction now
 
     def forward(self, pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         lead = pixels.shape[:-3]
         flat = pixels.reshape(-1, *pixels.shape[-3:])
-        loc, scale = self.policy.loc_scale(flat, [self.instruction] * flat.shape[0])
-        return loc.reshape(*lead, -1), scale.reshape(*lead, -1)
+        precision = self.precision if flat.shape[0] >= BF16_MIN_BATCH else "fp32"
+        with policy_autocast(self.policy, precision):
+            loc, scale = self.policy.loc_scale(flat, [self.instruction] * flat.shape[0])
+        return loc.float().reshape(*lead, -1), scale.float().reshape(*lead, -1)
 
 
-def make_actor(policy: MotoPolicy, instruction: str, action_spec) -> ProbabilisticActor:
-    net = TensorDictModule(MotoActorNet(policy, instruction), in_keys=["pixels"], out_keys=["loc", "scale"])
+def make_actor(policy: MotoPolicy, instruction: str, action_spec, precision: str = "fp32") -> ProbabilisticActor:
+    net = TensorDictModule(MotoActorNet(policy, instruction, precision), in_keys=["pixels"],
+                           out_keys=["loc", "scale"])
     return ProbabilisticActor(net, in_keys=["loc", "scale"], spec=action_spec, distribution_class=IndependentNormal,
                               return_log_prob=True, default_interaction_type="random")
 

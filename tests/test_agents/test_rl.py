@@ -142,6 +142,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--bc-weight", "-1"], "bc weight must be >= 0"),
     (["--eval_every", "1500"], "multiple of the ppo frames_per_batch"),
     (["--reward-context", "tumbling"], "unknown reward_context 'tumbling'"),
+    (["--precision", "fp16"], "unknown precision 'fp16'; allowed: ['fp32', 'bf16']"),
     (["--algo", "bc", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"], "--algo bc trains on"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
@@ -150,6 +151,23 @@ def test_bad_flags_are_rejected(flags, message, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["train", *flags])
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_bf16_autocast_keeps_the_actor_close_and_fp32(assets, tmp_path):
+    from moto_rl.agents.modules import MotoActorNet
+
+    policy = MotoPolicy.from_pretrained(assets / "policy").eval()
+    pixels = torch.randint(0, 256, (8, policy.config.image_size, policy.config.image_size, 3), dtype=torch.uint8)
+    fp32, bf16 = MotoActorNet(policy, "reach the goal position"), MotoActorNet(policy, "reach the goal position", "bf16")
+    with torch.no_grad():
+        loc32, scale32 = fp32(pixels)
+        loc16, scale16 = bf16(pixels)
+        assert torch.equal(bf16(pixels[:1])[0], fp32(pixels[:1])[0])  # a collection step stays fp32
+    assert loc16.dtype == scale16.dtype == torch.float32
+    assert not torch.equal(loc16, loc32)  # the autocast is really on
+    assert torch.allclose(loc16, loc32, atol=0.05) and torch.allclose(scale16, scale32, rtol=0.05)
+    report = run(config(assets, tmp_path / "bf16", "sac", frames=16, precision="bf16"))
+    assert all(torch.isfinite(torch.tensor(report["train"][-1][k])) for k in ("loss_actor", "loss_imitation"))
 
 
 def test_unknown_task_is_named(tmp_path):
