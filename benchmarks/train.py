@@ -15,11 +15,15 @@ when the benchmark is restarted (``moto-rl train --resume true``), finished ones
 with RESULT lines (success at the budget: the last evaluation at or before ``--frames``, mean over
 seeds; ``moto_reward_success_at_budget`` is the better of PPO and SAC; ``*_last5_evals`` average
 the last five evaluations of each seed, 50 episodes instead of 10); the plot goes to
-``OUT/success_vs_frames_<frames>.png``.
+``OUT/success_vs_frames_<frames>.png``. ``--final-episodes N`` also evaluates the start policy
+and every Moto run's final policy (runs that ended at the budget) on N fresh episodes (seeds
+100000 on, apart from the training evaluations'), cached beside each run: 10-episode evaluations
+cannot tell 0.9 from 1.0.
 
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
         [--eval-every 5000] [--eval-episodes 10] [--threads 1] [--max-steps 200]
         [--set ppo.lmbda=1.0 --set ...]   # any other `moto-rl train` setting, for every run
+        [--final-episodes 50]
 """
 from __future__ import annotations
 
@@ -33,6 +37,28 @@ from moto_rl.agents import TrainConfig
 from moto_rl.config import load_config, parse_overrides
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
+from moto_rl.utils.io import atomic_write_text
+
+FINAL_EVAL_SEED = 100_000  # the training evaluations use seeds 1000, 1001, ...
+NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only"}
+
+
+def final_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache: Path, frames: int | None) -> float:
+    """Success of ``policy_dir`` (deterministic, as the training evaluations) on ``episodes`` fresh
+    seeds; cached in ``cache``, recomputed when the policy or the settings changed."""
+    key = {"policy": str(policy_dir), "episodes": episodes, "max_steps": max_steps, "seed": FINAL_EVAL_SEED,
+           "frames": frames}
+    if cache.is_file():
+        old = json.loads(cache.read_text())
+        if {k: old.get(k) for k in key} == key:
+            return old["success_rate"]
+    from moto_rl.envs.evaluate import evaluate_policy
+    from moto_rl.policy import MotoPolicy
+
+    res = evaluate_policy(MotoPolicy.from_pretrained(policy_dir).eval(), task, episodes, seed=FINAL_EVAL_SEED,
+                          max_steps=max_steps, execute_steps=1, mode="readout")
+    atomic_write_text(cache, json.dumps({**key, "success_rate": res.success_rate}))
+    return res.success_rate
 
 
 def main() -> None:
@@ -56,6 +82,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="any other `moto-rl train` setting for every run, dotted keys allowed "
                          "(e.g. ppo.lmbda=1.0, sac.frames_per_batch=250); repeatable")
+    ap.add_argument("--final-episodes", type=int, default=0,
+                    help="also evaluate the start policy and each Moto run's final policy on this many fresh episodes")
     ap.add_argument("--report-only", action="store_true",
                     help="train nothing: report the runs that reached the budget, name the others")
     args = ap.parse_args()
@@ -86,7 +114,7 @@ def main() -> None:
                            resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
                            reward_context=args.reward_context, progress=False, demo_data=args.data)
                 rep = train(load_config(TrainConfig, overrides={**run, **sets}))
-            reports.setdefault(algo, []).append(rep)
+            reports.setdefault(algo, []).append(dict(rep, seed=seed))
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
     # a run extended past this budget (a later, longer benchmark) is read at the budget
     reports = {a: [dict(r, evals=[e for e in r["evals"] if e["frames"] <= args.frames]) for r in reps]
@@ -101,12 +129,40 @@ def main() -> None:
     last5 = {a: float(np.mean([[e["success_rate"] for e in r["evals"][-5:]] for r in reps]))
              for a, reps in reports.items()}
     for algo, v in at_budget.items():
-        name = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only"}[algo]
-        print(f"RESULT {name}_success_at_budget {v:.3f}")
-        print(f"RESULT {name}_success_last5_evals {last5[algo]:.3f}")
+        print(f"RESULT {NAMES[algo]}_success_at_budget {v:.3f}")
+        print(f"RESULT {NAMES[algo]}_success_last5_evals {last5[algo]:.3f}")
     moto = [v for a, v in at_budget.items() if a in ("ppo", "sac")]
     if moto:
         print(f"RESULT moto_reward_success_at_budget {max(moto):.3f}")
+    if args.final_episodes:
+        report_final(args, policy or str(out / "policy" / "final"), reports)
+
+
+def report_final(args, start_policy: str, reports: dict) -> None:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    n, out = args.final_episodes, Path(args.out)
+    tag = f"{n}ep_{args.max_steps}steps"
+    pre = final_eval(Path(start_policy), args.task, n, args.max_steps, out / f"pre_rl_eval_{tag}.json", None)
+    print(f"start policy on {n} fresh episodes: {pre:.3f}", flush=True)
+    print(f"RESULT pre_rl_success_{n}ep {pre:.3f}")
+    for algo, reps in reports.items():
+        if algo == "sb3-sac":
+            continue  # its policy is an SB3 MLP on the state, not a Moto policy
+        rates = []
+        for rep in reps:
+            seed = rep["seed"]
+            run_dir = out / f"{algo}_seed{seed}"
+            if rep["frames"] != args.frames:  # OUT/final is the policy of a longer run
+                print(f"{algo} seed {seed}: ran to {rep['frames']} frames, its final policy is not the one at "
+                      f"{args.frames} (left out of the {n}-episode evaluation)")
+                continue
+            rates.append(final_eval(run_dir / "final", args.task, n, args.max_steps,
+                                    run_dir / f"final_eval_{tag}.json", rep["frames"]))
+            print(f"{algo} seed {seed}: final policy on {n} fresh episodes: {rates[-1]:.3f}", flush=True)
+        if rates:
+            print(f"RESULT {NAMES[algo]}_final_success_{n}ep {np.mean(rates):.3f}")
 
 
 def plot(reports: dict, path: Path, task: str) -> None:
