@@ -131,10 +131,10 @@ class TrainConfig:
     wandb: bool = field(default=False, metadata={"help": "also log to wandb (offline unless WANDB_MODE says otherwise)"})
     threads: int = field(default=0, metadata={"help": "torch threads; 0 = torch's default"})
     progress: bool = True
-    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16: bf16 autocast for the Moto policy's passes in "
-                                                             "collection and updates (faster on CPUs with AMX or "
-                                                             "AVX512-BF16 and on GPUs); MotoReward, critics and "
-                                                             "evaluation stay fp32"})
+    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16: bf16 autocast for the Moto policy's batched "
+                                                             "passes (updates, SAC targets; faster on CPUs with AMX or "
+                                                             "AVX512-BF16 and on GPUs); one-frame collection steps, "
+                                                             "MotoReward, critics and evaluation stay fp32"})
     finetune_steps: int = field(default=1500, metadata={"help": "co-fine-tuning steps when no --policy is given"})
     bc_weight: float = field(default=1.0, metadata={"help": "imitation (action) loss weight at the start; 0 with --bc-final 0 = pure RL"})
     bc_final: float = field(default=0.1, metadata={"help": "imitation weight at the end of the decay"})
