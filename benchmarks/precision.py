@@ -8,6 +8,9 @@ the actor's mean action.
 * ``fwdbwd64``: forward + backward on 64 frames (one SAC actor batch);
 * ``fwdbwd100``: forward + backward on 100 frames (one PPO minibatch).
 
+Each case times the policy's raw pass under ``policy_autocast`` at both precisions, whatever its
+batch size: that is what the RL actor's ``BF16_MIN_BATCH`` (below it, passes stay fp32) rests on.
+
 Without ``--policy`` a policy is built on the shipped prior (``moto-metaworld``) with a fresh
 action head: speed does not depend on the head's weights. bf16 pays off on CPUs with AMX or
 AVX512-BF16 (and on GPUs); without them it can be slower, which this benchmark shows.
@@ -20,7 +23,7 @@ import time
 
 import torch
 
-from moto_rl.agents.modules import MotoActorNet
+from moto_rl.agents.modules import policy_autocast
 
 
 def load_policy(path: str):
@@ -52,39 +55,44 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     policy = load_policy(args.policy)
     instruction = next(iter(policy.config.tasks.values()), "open the drawer")
-    nets = {p: MotoActorNet(policy, instruction, p) for p in ("fp32", "bf16")}
     s = policy.config.image_size
     gen = torch.Generator().manual_seed(0)
     frames = {n: torch.randint(0, 256, (n, s, s, 3), dtype=torch.uint8, generator=gen) for n in (1, 64, 100)}
 
-    def step(net):
+    def loc_scale(precision, n):
+        with policy_autocast(policy, precision):
+            loc, scale = policy.loc_scale(frames[n], [instruction] * n)
+        return loc.float(), scale.float()
+
+    def step(precision):
         with torch.no_grad():
-            net(frames[1])
+            loc_scale(precision, 1)
 
     def fwdbwd(n):
-        def f(net):
+        def f(precision):
             policy.zero_grad(set_to_none=True)
-            loc, scale = net(frames[n])
+            loc, scale = loc_scale(precision, n)
             (loc.square().mean() + scale.mean()).backward()
         return f
 
     cases = {"step": step, "fwdbwd64": fwdbwd(64), "fwdbwd100": fwdbwd(100)}
-    times = {(c, p): [] for c in cases for p in nets}
+    precisions = ("fp32", "bf16")
+    times = {(c, p): [] for c in cases for p in precisions}
     for c, f in cases.items():
-        for p, net in nets.items():
-            f(net)  # warm-up
+        for p in precisions:
+            f(p)  # warm-up
     for _ in range(args.reps):
         for c, f in cases.items():
-            for p, net in nets.items():  # interleaved, so a busy machine slows both alike
+            for p in precisions:  # interleaved, so a busy machine slows both alike
                 t = time.perf_counter()
-                f(net)
+                f(p)
                 times[(c, p)].append(time.perf_counter() - t)
     with torch.no_grad():
-        loc32, _ = nets["fp32"](frames[64])
-        loc16, _ = nets["bf16"](frames[64])
+        loc32, _ = loc_scale("fp32", 64)
+        loc16, _ = loc_scale("bf16", 64)
     print(f"cpu flags: {cpu_flags()}; torch {torch.__version__}; threads {args.threads}")
     for c in cases:
-        m = {p: statistics.median(times[(c, p)]) for p in nets}
+        m = {p: statistics.median(times[(c, p)]) for p in precisions}
         print(f"{c:10s} fp32 {m['fp32'] * 1e3:8.1f} ms   bf16 {m['bf16'] * 1e3:8.1f} ms   "
               f"speedup {m['fp32'] / m['bf16']:.2f}x")
     speed = {c: statistics.median(times[(c, "fp32")]) / statistics.median(times[(c, "bf16")]) for c in cases}
