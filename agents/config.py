@@ -61,23 +61,38 @@ class ImitationConfig:
 
 
 @dataclass
-class PPOConfig:
-    frames_per_batch: int = 1000
-    epochs: int = 4
-    minibatch_size: int = 100
-    clip_epsilon: float = 0.2
+class OptimConfig:
+    """The optimiser settings PPO and SAC share, checked in one place."""
+
     gamma: float = 0.99
-    lmbda: float = 0.95
-    entropy_coeff: float = 1e-3
-    critic_coeff: float = 0.5
     lr: float = field(default=3e-5, metadata={"help": "policy learning rate"})
     std_lr: float = field(default=0.0, metadata={"help": STD_LR_HELP})
     critic_lr: float = 3e-4
     max_grad_norm: float = 1.0
 
     def __post_init__(self) -> None:
+        name = type(self).__name__.removesuffix("Config").lower()
         if self.std_lr < 0:
-            raise ValueError(f"ppo std_lr must be >= 0, got {self.std_lr}")
+            raise ValueError(f"{name} std_lr must be >= 0, got {self.std_lr}")
+        for key in ("lr", "critic_lr", "max_grad_norm"):
+            if getattr(self, key) <= 0:
+                raise ValueError(f"{name} {key} must be > 0, got {getattr(self, key)}")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"{name} gamma must be in (0, 1], got {self.gamma}")
+
+
+@dataclass
+class PPOConfig(OptimConfig):
+    frames_per_batch: int = 1000
+    epochs: int = 4
+    minibatch_size: int = 100
+    clip_epsilon: float = 0.2
+    lmbda: float = 0.95
+    entropy_coeff: float = 1e-3
+    critic_coeff: float = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
         if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:
             raise ValueError("ppo frames_per_batch, epochs and minibatch_size must be >= 1")
         if self.frames_per_batch % self.minibatch_size:
@@ -86,23 +101,17 @@ class PPOConfig:
 
 
 @dataclass
-class SACConfig:
+class SACConfig(OptimConfig):
     frames_per_batch: int = 200
     updates_per_batch: int = 50
     warmup_frames: int = field(default=1000, metadata={"help": "frames collected before the first update"})
     buffer_size: int = 100_000
     batch_size: int = 64
-    gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 0.02
-    lr: float = field(default=3e-5, metadata={"help": "policy learning rate"})
-    std_lr: float = field(default=0.0, metadata={"help": STD_LR_HELP})
-    critic_lr: float = 3e-4
-    max_grad_norm: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.std_lr < 0:
-            raise ValueError(f"sac std_lr must be >= 0, got {self.std_lr}")
+        super().__post_init__()
         if min(self.frames_per_batch, self.updates_per_batch, self.buffer_size, self.batch_size) < 1:
             raise ValueError("sac frames_per_batch, updates_per_batch, buffer_size and batch_size must be >= 1")
         if not 0 < self.tau <= 1:

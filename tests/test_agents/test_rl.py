@@ -144,6 +144,9 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--reward-context", "tumbling"], "unknown reward_context 'tumbling'"),
     (["--precision", "fp16"], "unknown precision 'fp16'; allowed: ['fp32', 'bf16']"),
     (["--algo", "bc", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"], "--algo bc trains on"),
+    (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),
+    (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
+    (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
     from moto_rl.cli import main
