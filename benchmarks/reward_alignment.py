@@ -19,10 +19,17 @@ and the AUC of each chunked reward window (8 pairs) alone: where in the episode 
 
 ``--cache DIR`` keeps the rollouts (``DIR/<task>_<seed>_<steps>.npz``), so another prior or
 score is compared on the very same episodes without the simulator.
+
+``--against P1,P2`` rolls other policies (for example RL-fine-tuned ones) out the same way, on the
+same seeds, and asks whether the prior prefers their motion to the start policy's: per policy, its
+sampled success rate, its mean return, and the AUC of its episodes against the start policy's
+successful ones (above 0.5: the prior scores this policy's motion above motion that opens the
+drawer; if the policy itself mostly fails, that is reward hacking).
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import time
 from pathlib import Path
 
@@ -90,6 +97,26 @@ def auc(pos: np.ndarray, neg: np.ndarray) -> float:
     return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
 
 
+def cached_rollouts(args, policy_dir: str, suffix: str) -> list[tuple[np.ndarray, bool]]:
+    """``--episodes`` sampled rollouts of ``policy_dir``, from ``--cache`` when it holds them."""
+    cache = Path(args.cache) / f"{args.task}_{args.seed}_{args.steps}{suffix}.npz" if args.cache else None
+    if cache is not None and cache.is_file():
+        d = np.load(cache)
+        eps = [(d[f"frames_{i}"], bool(d["success"][i])) for i in range(len(d["success"]))][:args.episodes]
+    else:
+        policy = MotoPolicy.from_pretrained(policy_dir).eval()
+        eps = rollouts(policy, args.task, args.episodes, args.seed, args.steps)
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cache.with_suffix(".tmp.npz")
+            np.savez_compressed(tmp, success=np.array([s for _, s in eps]),
+                                **{f"frames_{i}": f for i, (f, _) in enumerate(eps)})
+            tmp.replace(cache)
+    if len(eps) < args.episodes:
+        raise ValueError(f"{cache} holds {len(eps)} episodes, fewer than --episodes {args.episodes}")
+    return eps
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--policy", required=True, help="the RL start policy (a MotoPolicy folder)")
@@ -100,27 +127,23 @@ def main() -> None:
     ap.add_argument("--models", default="moto-metaworld", help="comma-separated priors (names or folders)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--cache", default="", help="episode cache folder ('' = no cache)")
-    ap.add_argument("--examples", default="", help="write a strip of a successful and a failed episode here")
+    ap.add_argument("--against", default="", help="comma-separated policies rolled out the same way and "
+                    "compared with the start policy's successes")
+    ap.add_argument("--examples", default="", help="write a strip of a successful and a failed episode here "
+                    "(and one per --against policy beside it, named <stem>_against<i>)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     t0 = time.time()
-    cache = Path(args.cache) / f"{args.task}_{args.seed}_{args.steps}.npz" if args.cache else None
-    if cache is not None and cache.is_file():
-        d = np.load(cache)
-        eps = [(d[f"frames_{i}"], bool(d["success"][i])) for i in range(len(d["success"]))][:args.episodes]
-    else:
-        policy = MotoPolicy.from_pretrained(args.policy).eval()
-        eps = rollouts(policy, args.task, args.episodes, args.seed, args.steps)
-        if cache is not None:
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache.with_suffix(".tmp.npz")
-            np.savez_compressed(tmp, success=np.array([s for _, s in eps]),
-                                **{f"frames_{i}": f for i, (f, _) in enumerate(eps)})
-            tmp.replace(cache)
-    if len(eps) < args.episodes:
-        raise ValueError(f"{cache} holds {len(eps)} episodes, fewer than --episodes {args.episodes}")
+    eps = cached_rollouts(args, args.policy, "")
     ok = np.array([s for _, s in eps])
     print(f"{args.task}: {ok.sum()} of {len(ok)} sampled episodes succeed")
+    against = {p: cached_rollouts(args, p, "_" + hashlib.sha1(str(Path(p).resolve()).encode()).hexdigest()[:8])
+               for p in filter(None, args.against.split(","))}
+    for i, (p, other) in enumerate(against.items()):
+        print(f"{p}: {sum(s for _, s in other)} of {len(other)} sampled episodes succeed")
+        if args.examples:
+            ex = Path(args.examples)
+            save_examples(other, ex.with_name(f"{ex.stem}_against{i}{ex.suffix}"))
     if args.examples:
         save_examples(eps, Path(args.examples))
     for m in args.models.split(","):
@@ -143,6 +166,16 @@ def main() -> None:
                                   for w, v in enumerate(span_scores(res, score, prior, lo, lo + window)
                                                         for lo in range(0, n, window))))
                 print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
+        for i, (p, other) in enumerate(against.items()):
+            s_ok = span_scores(res, prior.info.reward_score, prior)[ok]
+            o_res = score_trajectories([f for f, _ in other], task=args.task, model=prior, score="conditional")
+            o = span_scores(o_res, prior.info.reward_score, prior)
+            o_ok = np.array([s for _, s in other])
+            print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
+                  f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
+                  f"(its failed episodes only: {auc(o[~o_ok], s_ok):.3f})")
+            print(f"RESULT against{i}_over_start_success_auc {auc(o, s_ok):.3f}")
+            print(f"RESULT against{i}_sampled_success_rate {o_ok.mean():.3f}")
     print(f"RESULT sampled_success_rate {ok.mean():.3f}")
     print(f"minutes {(time.time() - t0) / 60:.1f}")
 
