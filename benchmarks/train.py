@@ -18,7 +18,8 @@ the last five evaluations of each seed, 50 episodes instead of 10); the plot goe
 ``OUT/success_vs_frames_<frames>.png``. ``--final-episodes N`` also evaluates the start policy
 and every Moto run's final policy (runs that ended at the budget) on N fresh episodes (seeds
 100000 on, apart from the training evaluations'), cached beside each run: 10-episode evaluations
-cannot tell 0.9 from 1.0.
+cannot tell 0.9 from 1.0. The success of the PPO and SAC runs' own (sampled) rollouts is printed
+per 10k frames, with RESULT lines for the first and last 10k.
 
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
         [--eval-every 5000] [--eval-episodes 10] [--threads 1] [--max-steps 200]
@@ -134,8 +135,30 @@ def main() -> None:
     moto = [v for a, v in at_budget.items() if a in ("ppo", "sac")]
     if moto:
         print(f"RESULT moto_reward_success_at_budget {max(moto):.3f}")
+    report_sampled(reports, args.frames)
     if args.final_episodes:
         report_final(args, policy or str(out / "policy" / "final"), reports)
+
+
+def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
+    """The success rate of the RL runs' own rollouts (sampled actions, the episodes the reward
+    scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
+    first and the last block. The evaluations above measure the deterministic policy instead."""
+    for algo in ("ppo", "sac"):
+        firsts, lasts = [], []
+        for rep in reports.get(algo, []):
+            rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
+            if not rows:
+                continue
+            means = [float(np.mean([r["success_rate"] for r in rows if lo < r["frames"] <= lo + block]))
+                     for lo in range(0, frames, block) if any(lo < r["frames"] <= lo + block for r in rows)]
+            firsts.append(means[0])
+            lasts.append(means[-1])
+            print(f"{algo} seed {rep['seed']}: sampled-rollout success per {block // 1000}k frames: "
+                  + " ".join(f"{m:.2f}" for m in means))
+        if firsts:
+            print(f"RESULT {NAMES[algo]}_sampled_success_first{block // 1000}k {np.mean(firsts):.3f}")
+            print(f"RESULT {NAMES[algo]}_sampled_success_last{block // 1000}k {np.mean(lasts):.3f}")
 
 
 def report_final(args, start_policy: str, reports: dict) -> None:
