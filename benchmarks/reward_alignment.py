@@ -174,6 +174,10 @@ def main() -> None:
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
                   f"(its failed episodes only: {auc(o[~o_ok], s_ok):.3f})")
+            print("  per reward window, its episodes over the start policy's successes: " + "  ".join(
+                f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}: AUC "
+                f"{auc(span_scores(o_res, prior.info.reward_score, prior, lo, lo + window), span_scores(res, prior.info.reward_score, prior, lo, lo + window)[ok]):.2f}"
+                for lo in range(0, n, window)))
             print(f"RESULT against{i}_over_start_success_auc {auc(o, s_ok):.3f}")
             print(f"RESULT against{i}_sampled_success_rate {o_ok.mean():.3f}")
     print(f"RESULT sampled_success_rate {ok.mean():.3f}")
