@@ -24,7 +24,9 @@ score is compared on the very same episodes without the simulator.
 same seeds, and asks whether the prior prefers their motion to the start policy's: per policy, its
 sampled success rate, its mean return, and the AUC of its episodes against the start policy's
 successful ones (above 0.5: the prior scores this policy's motion above motion that opens the
-drawer; if the policy itself mostly fails, that is reward hacking).
+drawer; if the policy itself mostly fails, that is reward hacking), overall and per reward window.
+Their rollouts are cached too, keyed by the policy folder's path: clear the cache when the weights
+in a folder change. RESULT lines name them ``against0``, ``against1``, ... in the order given.
 """
 from __future__ import annotations
 
@@ -166,18 +168,19 @@ def main() -> None:
                                   for w, v in enumerate(span_scores(res, score, prior, lo, lo + window)
                                                         for lo in range(0, n, window))))
                 print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
+        def span(r, lo=0, hi=None):
+            return span_scores(r, prior.info.reward_score, prior, lo, hi)
+
         for i, (p, other) in enumerate(against.items()):
-            s_ok = span_scores(res, prior.info.reward_score, prior)[ok]
             o_res = score_trajectories([f for f, _ in other], task=args.task, model=prior, score="conditional")
-            o = span_scores(o_res, prior.info.reward_score, prior)
-            o_ok = np.array([s for _, s in other])
+            o, s_ok, o_ok = span(o_res), span(res)[ok], np.array([s for _, s in other])
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
                   f"(its failed episodes only: {auc(o[~o_ok], s_ok):.3f})")
-            print("  per reward window, its episodes over the start policy's successes: " + "  ".join(
-                f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}: AUC "
-                f"{auc(span_scores(o_res, prior.info.reward_score, prior, lo, lo + window), span_scores(res, prior.info.reward_score, prior, lo, lo + window)[ok]):.2f}"
-                for lo in range(0, n, window)))
+            per_window = [f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}: AUC "
+                          f"{auc(span(o_res, lo, lo + window), span(res, lo, lo + window)[ok]):.2f}"
+                          for lo in range(0, n, window)]
+            print("  per reward window, its episodes over the start policy's successes: " + "  ".join(per_window))
             print(f"RESULT against{i}_over_start_success_auc {auc(o, s_ok):.3f}")
             print(f"RESULT against{i}_sampled_success_rate {o_ok.mean():.3f}")
     print(f"RESULT sampled_success_rate {ok.mean():.3f}")
