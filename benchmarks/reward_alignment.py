@@ -171,15 +171,18 @@ def main() -> None:
         def span(r, lo=0, hi=None):
             return span_scores(r, prior.info.reward_score, prior, lo, hi)
 
+        s_ok = span(res)[ok]  # the start policy's successes, overall and per window, scored once
+        windows = range(0, n, window)
+        s_ok_windows = [span(res, lo, lo + window)[ok] for lo in windows]
         for i, (p, other) in enumerate(against.items()):
             o_res = score_trajectories([f for f, _ in other], task=args.task, model=prior, score="conditional")
-            o, s_ok, o_ok = span(o_res), span(res)[ok], np.array([s for _, s in other])
+            o, o_ok = span(o_res), np.array([s for _, s in other])
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
                   f"(its failed episodes only: {auc(o[~o_ok], s_ok):.3f})")
             per_window = [f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}: AUC "
-                          f"{auc(span(o_res, lo, lo + window), span(res, lo, lo + window)[ok]):.2f}"
-                          for lo in range(0, n, window)]
+                          f"{auc(span(o_res, lo, lo + window), s_win):.2f}"
+                          for lo, s_win in zip(windows, s_ok_windows)]
             print("  per reward window, its episodes over the start policy's successes: " + "  ".join(per_window))
             print(f"RESULT against{i}_over_start_success_auc {auc(o, s_ok):.3f}")
             print(f"RESULT against{i}_sampled_success_rate {o_ok.mean():.3f}")

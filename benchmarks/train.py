@@ -150,8 +150,10 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
             if not rows:
                 continue
-            means = [float(np.mean([r["success_rate"] for r in rows if lo < r["frames"] <= lo + block]))
-                     for lo in range(0, frames, block) if any(lo < r["frames"] <= lo + block for r in rows)]
+            blocks: dict[int, list[float]] = {}
+            for r in rows:  # frames (lo, lo + block] fall in block lo // block
+                blocks.setdefault((r["frames"] - 1) // block, []).append(r["success_rate"])
+            means = [float(np.mean(v)) for _, v in sorted(blocks.items())]
             firsts.append(means[0])
             lasts.append(means[-1])
             print(f"{algo} seed {rep['seed']}: sampled-rollout success per {block // 1000}k frames: "
