@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
+from moto_rl.config import find_preset
 from moto_rl.data.dataset import frame_stride, load_episodes
 from moto_rl.data.format import Episode
 from moto_rl.models.gpt import MotoGPT, MotoGPTConfig
@@ -48,6 +50,10 @@ class GPTTrainConfig:
                                                            "success (failed ones get the null instruction)"})
     eval_clips: int = 512
     init_from: str = ""
+    paraphrases: str = field(default="", metadata={"help": "YAML preset or file: canonical instruction -> "
+                                                           "list of paraphrases ('' = none)"})
+    paraphrase_prob: float = field(default=0.5, metadata={"help": "share of instructed samples trained on "
+                                                                  "a paraphrase (when --paraphrases is set)"})
     model: MotoGPTConfig = field(default_factory=lambda: MotoGPTConfig(act_pred=False))
     train: TrainerConfig = field(default_factory=lambda: TrainerConfig(out="runs/gpt"))
     optim: OptimConfig = field(default_factory=lambda: OptimConfig(lr=5e-4))
@@ -57,6 +63,39 @@ class GPTTrainConfig:
             raise ValueError(f"instruction_dropout must be in [0, 1), got {self.instruction_dropout}")
         if self.instruct not in INSTRUCT:
             raise ValueError(f"unknown instruct {self.instruct!r}; allowed: {list(INSTRUCT)}")
+        if not 0 <= self.paraphrase_prob <= 1:
+            raise ValueError(f"paraphrase_prob must be in [0, 1], got {self.paraphrase_prob}")
+
+
+def load_paraphrases(name: str) -> dict[str, list[str]]:
+    """Read a paraphrase table (a preset under ``configs/`` such as ``paraphrases/metaworld``, or a
+    YAML path): ``{canonical instruction: [paraphrase, ...]}``; every entry is checked."""
+    path = find_preset(name)
+    table = yaml.safe_load(path.read_text())
+    if not isinstance(table, dict) or not table:
+        raise ValueError(f"paraphrase file {path} must map instructions to lists of paraphrases")
+    for key, alts in table.items():
+        if not isinstance(key, str) or not key.strip():
+            raise ValueError(f"paraphrase file {path}: bad instruction key {key!r}")
+        if (not isinstance(alts, list) or not alts
+                or any(not isinstance(a, str) or not a.strip() for a in alts)):
+            raise ValueError(f"paraphrase file {path}: {key!r} needs a non-empty list of non-empty "
+                             f"strings, got {alts!r}")
+    return table
+
+
+def paraphrase(instructions: list[str], table: dict[str, list[str]], prob: float,
+               generator: torch.Generator) -> list[str]:
+    """Replace each instructed sample's text, with probability ``prob``, by one of its paraphrases
+    (uniformly); the null instruction and instructions without paraphrases are kept."""
+    out = []
+    for s in instructions:
+        alts = table.get(s)
+        u = torch.rand((), generator=generator).item()
+        if alts and u < prob:
+            s = alts[int(torch.randint(len(alts), (), generator=generator))]
+        out.append(s)
+    return out
 
 
 @torch.no_grad()
@@ -119,6 +158,14 @@ def topk_accuracy(logits: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor, k
 class GPTTask:
     def __init__(self, cfg: GPTTrainConfig, train: TokenizedClips, held: TokenizedClips, device: torch.device):
         self.cfg, self.train, self.held, self.device = cfg, train, held, device
+        self.paraphrases = load_paraphrases(cfg.paraphrases) if cfg.paraphrases else {}
+        if cfg.paraphrases:
+            known = set(train.instructions) - {NULL_INSTRUCTION}
+            covered = sorted(known & set(self.paraphrases))
+            logger.info("paraphrases for %d of %d training instructions", len(covered), len(known))
+            if not covered:
+                raise ValueError(f"paraphrase table {cfg.paraphrases!r} has none of the training "
+                                 f"instructions (e.g. {sorted(known)[:3]})")
         g = torch.Generator().manual_seed(4321)
         self.eval_index = torch.randperm(len(held), generator=g)[:cfg.eval_clips].tolist()
 
@@ -131,6 +178,9 @@ class GPTTask:
         b = self.train.get(idx)
         drop = torch.rand(len(idx), generator=generator) < self.cfg.instruction_dropout
         b["instructions"] = [NULL_INSTRUCTION if d else s for d, s in zip(drop.tolist(), b["instructions"])]
+        if self.paraphrases:
+            b["instructions"] = paraphrase(b["instructions"], self.paraphrases, self.cfg.paraphrase_prob,
+                                           generator)
         return b
 
     def loss(self, model: MotoGPT, b: dict):

@@ -86,6 +86,30 @@ def test_straight_through_gradient_reaches_encoder():
     assert model.quantizer.embedding.weight.grad is None or model.quantizer.embedding.weight.grad.abs().sum() == 0
 
 
+def test_rotation_trick_keeps_codes_and_rotates_the_gradient():
+    from moto_rl.models.tokenizer.quantizer import rotate_to
+
+    torch.manual_seed(0)
+    z = torch.randn(6, 32, requires_grad=True)
+    q = torch.randn(6, 32)
+    out = rotate_to(z, q)
+    assert torch.allclose(out, q, atol=1e-5)  # forward value: the code itself
+    g = torch.randn(6, 32)
+    (out * g).sum().backward()
+    assert not torch.allclose(z.grad, g, atol=1e-3)  # straight-through would pass g unchanged
+    # the gradient is g rotated back (R^T g) and scaled by |q| / |z|: its norm is scaled only
+    ratio = q.norm(dim=1) / z.detach().norm(dim=1)
+    assert torch.allclose(z.grad.norm(dim=1), g.norm(dim=1) * ratio, rtol=1e-4)
+    # a code already in z's direction: a pure scaling
+    z2 = torch.randn(3, 8, requires_grad=True)
+    q2 = 2.0 * z2.detach()
+    rotate_to(z2, q2).sum().backward()
+    assert torch.allclose(z2.grad, torch.full_like(z2, 2.0), atol=1e-5)
+    model = LatentMotionTokenizer(tiny_config(vq_gradient="rotation", vq_warmup_steps=0)).train()
+    model(random_frames(2, 32, 4), random_frames(2, 32, 5)).loss.backward()
+    assert model.get_parameter("down.2.weight").grad.abs().sum() > 0
+
+
 def test_param_groups_decay_only_matrices():
     model = LatentMotionTokenizer(tiny_config())
     decay, no_decay = model.param_groups(0.1)
@@ -235,6 +259,7 @@ def test_bad_inputs_raise_clear_errors():
     (dict(vision={"kind": "mae"}), "mae_path"),
     (dict(vision={"image_size": 48}), "vision.image_size"),
     (dict(n_e=0), "n_e"),
+    (dict(vq_gradient="gumbel"), "vq_gradient must be 'ste' or 'rotation', got 'gumbel'"),
 ])
 def test_config_validation(bad, match):
     with pytest.raises(ValueError, match=match):

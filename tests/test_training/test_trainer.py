@@ -104,7 +104,7 @@ def test_gpt_training_reports_topk(dataset, tmp_path):
                           vision=VisionEncoderConfig(image_size=32, patch_size=8, hidden_size=32, num_layers=1))
     cfg = gpt_train.GPTTrainConfig(
         data=str(dataset), tokenizer=str(tmp_path / "tok" / "final"), dt=2, heldout_fraction=0.2,
-        eval_clips=16, model=model,
+        eval_clips=16, model=model, paraphrases="paraphrases/metaworld",
         train=TrainerConfig(out=str(tmp_path / "gpt"), steps=20, batch_size=8, eval_every=10, ckpt_every=10,
                             progress=False),
         optim=OptimConfig(lr=3e-3, warmup_steps=2))
@@ -140,6 +140,29 @@ def test_instruct_success_trains_failed_episodes_without_instruction():
         gpt_train.TokenizedClips([ok], ids[:1], dt=2, steps=2, instruct="failed")
     with pytest.raises(ValueError, match="unknown instruct 'x'"):
         gpt_train.GPTTrainConfig(instruct="x")
+
+
+def test_paraphrases_replace_instructions_at_the_given_rate(tmp_path):
+    table = gpt_train.load_paraphrases("paraphrases/metaworld")
+    from moto_rl.envs.registry import METAWORLD_INSTRUCTIONS
+
+    assert set(table) == set(METAWORLD_INSTRUCTIONS.values())  # one entry per task, keyed canonically
+    g = torch.Generator().manual_seed(0)
+    texts = ["open the drawer", gpt_train.NULL_INSTRUCTION, "not in the table"] * 400
+    out = gpt_train.paraphrase(texts, table, 0.5, g)
+    drawer = [o for t, o in zip(texts, out) if t == "open the drawer"]
+    changed = sum(o != "open the drawer" for o in drawer) / len(drawer)
+    assert 0.4 < changed < 0.6 and set(drawer) <= {"open the drawer", *table["open the drawer"]}
+    assert all(o == t for t, o in zip(texts, out) if t != "open the drawer")  # null and unknown kept
+    assert gpt_train.paraphrase(texts, table, 0.0, g) == texts
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("open the drawer: []\n")
+    with pytest.raises(ValueError, match="'open the drawer' needs a non-empty list"):
+        gpt_train.load_paraphrases(str(bad))
+    with pytest.raises(ValueError, match="config preset 'paraphrases/nope' not found"):
+        gpt_train.load_paraphrases("paraphrases/nope")
+    with pytest.raises(ValueError, match="paraphrase_prob must be in"):
+        gpt_train.GPTTrainConfig(paraphrase_prob=1.5)
 
 
 def test_instruct_success_refuses_data_without_successes(dataset, tmp_path):

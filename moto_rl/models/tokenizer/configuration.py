@@ -63,6 +63,9 @@ class TokenizerConfig:
             or ``"difference"`` (moto_rl's CPU default: features of the normalised pixel difference
             ``frame_t+dt - frame_t``, which is zero where nothing moved, so the motion queries read
             motion from the first step instead of having to discover it).
+        vq_gradient: ``"ste"`` (straight-through, official) or ``"rotation"`` (the rotation trick
+            of Fifty et al. 2024: the gradient is rotated from the code's direction to the
+            encoder output's, so it carries the codebook geometry; same forward values).
         quantizer: ``"vq"`` (codebook ``n_e x e_dim``) or ``"fsq"`` (finite scalar quantisation
             with ``fsq_levels``, whose product must be ``n_e``; projections ``e_dim <-> len(levels)``).
     """
@@ -92,6 +95,7 @@ class TokenizerConfig:
     spatial_dim: int = 16
     readout_dim: int = 16
     dead_code_threshold: float = 1.0
+    vq_gradient: str = "ste"
     # decoder
     decoder_hidden_size: int = 128
     decoder_num_layers: int = 4
@@ -153,6 +157,8 @@ class TokenizerConfig:
             if math.prod(self.fsq_levels) != self.n_e:
                 raise ValueError(f"fsq_levels {self.fsq_levels} give {math.prod(self.fsq_levels)} codes, "
                                  f"but n_e is {self.n_e}")
+        if self.vq_gradient not in ("ste", "rotation"):
+            raise ValueError(f"vq_gradient must be 'ste' or 'rotation', got {self.vq_gradient!r}")
         if self.quantizer == "fsq" and self.dead_code_restart:
             raise ValueError("dead_code_restart applies to quantizer 'vq' only (FSQ has no codebook)")
         if self.beta < 0:

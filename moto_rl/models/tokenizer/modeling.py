@@ -93,7 +93,8 @@ class LatentMotionTokenizer(nn.Module, PretrainedMixin):
                                   nn.Linear(c.decoder_hidden_size, c.e_dim))
         self.z_norm = nn.BatchNorm1d(c.e_dim, affine=False) if c.z_norm == "batch" else None
         if c.quantizer == "vq":
-            self.quantizer: VectorQuantizer | FSQ = VectorQuantizer(c.n_e, c.e_dim, c.beta, c.legacy_vq_loss)
+            self.quantizer: VectorQuantizer | FSQ = VectorQuantizer(
+                c.n_e, c.e_dim, c.beta, c.legacy_vq_loss, c.vq_gradient)
         else:
             self.quantizer = FSQ(c.fsq_levels, c.e_dim)
         self.up = nn.Sequential(nn.Linear(c.e_dim, c.e_dim), nn.Tanh(),

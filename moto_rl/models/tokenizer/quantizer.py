@@ -18,17 +18,40 @@ class QuantizerOutput(NamedTuple):
     distances: torch.Tensor | None  # (B, Q, n_e) squared distances (VQ only)
 
 
+VQ_GRADIENTS = ("ste", "rotation")
+
+
+def rotate_to(z: torch.Tensor, q: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """The rotation trick (Fifty et al. 2024): returns ``q`` in the forward pass, but as ``s R z``
+    with the rotation ``R`` (taking ``z``'s direction to ``q``'s) and the scale ``s = |q| / |z|``
+    held constant, so the gradient reaching ``z`` is the decoder's gradient rotated and scaled
+    the same way instead of copied unchanged (straight-through). Works on the last dimension.
+    """
+    z_norm = z.norm(dim=-1, keepdim=True).clamp_min(eps)
+    q_norm = q.norm(dim=-1, keepdim=True).clamp_min(eps)
+    z_hat, q_hat = (z / z_norm).detach(), (q / q_norm).detach()
+    r = z_hat + q_hat
+    r = (r / r.norm(dim=-1, keepdim=True).clamp_min(eps)).detach()
+    rotated = z - 2 * (z * r).sum(-1, keepdim=True) * r + 2 * (z * z_hat).sum(-1, keepdim=True) * q_hat
+    return rotated * (q_norm / z_norm).detach()
+
+
 class VectorQuantizer(nn.Module):
     """Codebook of ``n_e`` x ``e_dim`` vectors, Euclidean argmin, straight-through gradients.
 
     The distance is the expanded form ``|z|^2 + |e|^2 - 2 z.e`` (as the official legacy VQ does, not
     ``cdist``). ``usage`` counts how often each code was picked in training since the last
-    :meth:`restart_dead_codes`.
+    :meth:`restart_dead_codes`. ``gradient``: how the decoder's gradient reaches the encoder,
+    ``"ste"`` (straight-through, official) or ``"rotation"`` (:func:`rotate_to`).
     """
 
-    def __init__(self, n_e: int, e_dim: int, beta: float, legacy_loss: bool = True) -> None:
+    def __init__(self, n_e: int, e_dim: int, beta: float, legacy_loss: bool = True,
+                 gradient: str = "ste") -> None:
         super().__init__()
+        if gradient not in VQ_GRADIENTS:
+            raise ValueError(f"unknown VQ gradient {gradient!r}; allowed: {list(VQ_GRADIENTS)}")
         self.n_e, self.e_dim, self.beta, self.legacy_loss = n_e, e_dim, beta, legacy_loss
+        self.gradient = gradient
         self.embedding = nn.Embedding(n_e, e_dim)
         nn.init.uniform_(self.embedding.weight, -1.0 / n_e, 1.0 / n_e)
         self.register_buffer("usage", torch.zeros(n_e))
@@ -57,7 +80,7 @@ class VectorQuantizer(nn.Module):
         if self.training and torch.is_grad_enabled():
             with torch.no_grad():
                 self.usage += torch.bincount(ids, minlength=self.n_e).to(self.usage.dtype)
-        z_q = z + (z_q - z).detach()  # straight-through
+        z_q = rotate_to(z, z_q) if self.gradient == "rotation" else z + (z_q - z).detach()
         return QuantizerOutput(z_q, ids.view(b, q), loss, d.view(b, q, self.n_e))
 
     def lookup(self, ids: torch.Tensor) -> torch.Tensor:  # (B, Q) -> (B, Q, e_dim)
