@@ -1,17 +1,22 @@
 """``moto-rl pretrain-gpt``: train Moto-GPT on tokenised episodes (the paper's Eq. 1).
 
-Episodes are tokenised once with the given tokenizer (every frame pair ``dt`` env steps apart);
+Episodes are tokenised once with the given tokenizer (every frame pair ``dt`` env steps apart;
+the ids are kept in ``<out>/tokens_<split>.npz``, keyed by the tokenizer's files and the episode
+set, so a resumed run does not tokenise again);
 training clips start at any stored frame, take it as the condition ("first") frame, and predict
 the motion tokens of the next ``sequence_length`` steps. With probability
 ``instruction_dropout`` a sample's instruction is replaced by the empty string, so the same model
 also gives the instruction-free likelihood that the ranker contrasts against. With
 ``instruct="success"`` an episode that never succeeds (random jitter, a noisy expert that fails)
 is always trained without its instruction: it still teaches the model how motion looks, but only
-motion that achieves a task is tied to that task's instruction. Held-out episodes give top-1/5/10
-motion-token accuracy.
+motion that achieves a task is tied to that task's instruction. With ``paraphrases`` an instructed
+sample is trained, with probability ``paraphrase_prob``, on a paraphrase of its instruction.
+Held-out episodes give top-1/5/10 motion-token accuracy.
 """
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import logging
 from dataclasses import asdict, dataclass, field
@@ -29,7 +34,7 @@ from moto_rl.models.tokenizer import LatentMotionTokenizer
 from moto_rl.training.tokenizer_train import _names, select_tasks
 from moto_rl.training.trainer import OptimConfig, Trainer, TrainerConfig
 from moto_rl.utils.device import resolve_device
-from moto_rl.utils.io import atomic_write_text
+from moto_rl.utils.io import atomic_write_bytes, atomic_write_text
 
 logger = logging.getLogger(__name__)
 NULL_INSTRUCTION = ""
@@ -211,6 +216,35 @@ def tokenize_episodes(tokenizer: LatentMotionTokenizer, episodes: list[Episode],
                                                                mininterval=10)]
 
 
+def token_cache_key(tokenizer_dir: str | Path, episodes: list[Episode], dt: int) -> str:
+    """sha256 over the tokenizer's files, ``dt`` and each episode's identity and length: the
+    cached ids are reused only for exactly this tokenizer and these episodes."""
+    h = hashlib.sha256()
+    for name in ("config.json", "model.safetensors"):
+        h.update((Path(tokenizer_dir) / name).read_bytes())
+    h.update(json.dumps([dt] + [[ep.meta.get("task"), ep.meta.get("policy"), ep.meta.get("seed"),
+                                 len(ep.frames)] for ep in episodes], default=str).encode())
+    return h.hexdigest()
+
+
+def cached_tokenize(tokenizer: LatentMotionTokenizer, tokenizer_dir: str | Path, episodes: list[Episode],
+                    dt: int, path: Path) -> list[np.ndarray]:
+    """Tokenise ``episodes``, or read their ids back from ``path`` (written atomically after the
+    first tokenisation), so a resumed or repeated run does not tokenise again."""
+    key = token_cache_key(tokenizer_dir, episodes, dt)
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) == key and int(z["n"]) == len(episodes):
+                logger.info("token ids read from %s", path)
+                return [z[f"e{i}"] for i in range(len(episodes))]
+        logger.info("token cache %s is for another tokenizer or episode set: tokenising again", path)
+    ids = tokenize_episodes(tokenizer, episodes, dt)
+    buf = io.BytesIO()
+    np.savez(buf, key=np.array(key), n=np.array(len(ids)), **{f"e{i}": a for i, a in enumerate(ids)})
+    atomic_write_bytes(path, buf.getvalue())
+    return ids
+
+
 def run(cfg: GPTTrainConfig) -> dict:
     if not cfg.tokenizer:
         raise ValueError("--tokenizer DIR is required (a folder written by moto-rl pretrain-tokenizer)")
@@ -224,7 +258,8 @@ def run(cfg: GPTTrainConfig) -> dict:
     splits = {}
     for split in ("train", "heldout"):
         eps = load_episodes(cfg.data, split, cfg.heldout_fraction, tasks=tasks, policies=policies)
-        splits[split] = TokenizedClips(eps, tokenize_episodes(tokenizer, eps, cfg.dt), cfg.dt,
+        ids = cached_tokenize(tokenizer, cfg.tokenizer, eps, cfg.dt, Path(cfg.train.out) / f"tokens_{split}.npz")
+        splits[split] = TokenizedClips(eps, ids, cfg.dt,
                                        cfg.model.sequence_length, cfg.instruct)
         unlabelled = sum(i == NULL_INSTRUCTION for i in splits[split].instructions)
         if split == "train" and unlabelled == len(eps):

@@ -94,7 +94,7 @@ def test_frame_size_mismatch_is_clear(dataset, tmp_path):
         tokenizer_train.run(cfg)
 
 
-def test_gpt_training_reports_topk(dataset, tmp_path):
+def test_gpt_training_reports_topk(dataset, tmp_path, monkeypatch):
     tokenizer_train.run(tok_cfg(dataset, tmp_path / "tok", steps=2))
     from moto_rl.models.gpt import MotoGPTConfig
     from moto_rl.models.vision import VisionEncoderConfig
@@ -113,6 +113,19 @@ def test_gpt_training_reports_topk(dataset, tmp_path):
     assert h[-1]["motion_ce"] < h[0]["motion_ce"]
     assert 0 <= h[-1]["top1"] <= h[-1]["top5"] <= h[-1]["top10"] <= 1
     assert json.loads((tmp_path / "gpt" / "final" / "training.json").read_text())["dt"] == 2
+    # the token ids were cached: the same tokenizer and episodes are not tokenised again
+    from moto_rl.data.dataset import load_episodes
+
+    eps = load_episodes(dataset, "train", 0.2)
+    tok = LatentMotionTokenizer.from_pretrained(tmp_path / "tok" / "final")
+    cache = tmp_path / "gpt" / "tokens_train.npz"
+    assert cache.is_file()
+    fresh = gpt_train.tokenize_episodes(tok, eps, 2)
+    monkeypatch.setattr(gpt_train, "tokenize_episodes", lambda *a: pytest.fail("tokenised again"))
+    cached = gpt_train.cached_tokenize(tok, tmp_path / "tok" / "final", eps, 2, cache)
+    assert all(np.array_equal(a, b) for a, b in zip(fresh, cached)) and len(cached) == len(fresh)
+    monkeypatch.setattr(gpt_train, "tokenize_episodes", lambda *a: fresh[:-1])  # another dt: a miss
+    assert len(gpt_train.cached_tokenize(tok, tmp_path / "tok" / "final", eps, 4, cache)) == len(fresh) - 1
     with pytest.raises(ValueError, match="--tokenizer DIR is required"):
         gpt_train.run(gpt_train.GPTTrainConfig(data=str(dataset)))
 
