@@ -25,6 +25,8 @@ gpt:
   heldout_fraction: 0.1
   instruction_dropout: 0.1
   instruct: success   # episodes that never succeed (random, failed noisy) are trained without instruction
+  paraphrases: paraphrases/metaworld   # half the instructed samples use one of three paraphrases
+  paraphrase_prob: 0.5
   model: {act_pred: false, sequence_length: 8}
   train: {steps: 3000, batch_size: 32, eval_every: 500, ckpt_every: 250, threads: 2, progress: false, max_minutes: 40}
   optim: {lr: 0.0005, warmup_steps: 200, weight_decay: 0.0001}

@@ -145,7 +145,7 @@ def run(cfg: PretrainConfig) -> Path:
                      contrast_weight=cfg.contrast_weight,
                      recipe={"tasks": tasks, "policies": cfg.policies, "frame_step": cfg.collect.frame_step,
                              "tokenizer_steps": cfg.tokenizer.train.steps, "gpt_steps": cfg.gpt.train.steps,
-                             "gpt_instruct": cfg.gpt.instruct})
+                             "gpt_instruct": cfg.gpt.instruct, "gpt_paraphrases": cfg.gpt.paraphrases})
     MotoPrior(tok, gpt, info).save_pretrained(pkg)
     _mark(pkg, {"prior": str(pkg)})
     logger.info("prior written to %s", pkg)
