@@ -217,13 +217,16 @@ def tokenize_episodes(tokenizer: LatentMotionTokenizer, episodes: list[Episode],
 
 
 def token_cache_key(tokenizer_dir: str | Path, episodes: list[Episode], dt: int) -> str:
-    """sha256 over the tokenizer's files, ``dt`` and each episode's identity and length: the
-    cached ids are reused only for exactly this tokenizer and these episodes."""
+    """sha256 over the tokenizer's files, ``dt`` and each episode's identity, length and end frames:
+    the cached ids are reused only for exactly this tokenizer and these episodes."""
     h = hashlib.sha256()
     for name in ("config.json", "model.safetensors"):
         h.update((Path(tokenizer_dir) / name).read_bytes())
     h.update(json.dumps([dt] + [[ep.meta.get("task"), ep.meta.get("policy"), ep.meta.get("seed"),
                                  len(ep.frames)] for ep in episodes], default=str).encode())
+    for ep in episodes:  # and their first and last frames, in case two sets share names and lengths
+        h.update(ep.frames[0].tobytes())
+        h.update(ep.frames[-1].tobytes())
     return h.hexdigest()
 
 

@@ -259,7 +259,7 @@ def test_bad_inputs_raise_clear_errors():
     (dict(vision={"kind": "mae"}), "mae_path"),
     (dict(vision={"image_size": 48}), "vision.image_size"),
     (dict(n_e=0), "n_e"),
-    (dict(vq_gradient="gumbel"), "vq_gradient must be 'ste' or 'rotation', got 'gumbel'"),
+    (dict(vq_gradient="gumbel"), "vq_gradient must be one of \\('ste', 'rotation'\\), got 'gumbel'"),
 ])
 def test_config_validation(bad, match):
     with pytest.raises(ValueError, match=match):

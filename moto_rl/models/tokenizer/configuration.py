@@ -11,6 +11,7 @@ from typing import Any, Optional, Tuple
 from moto_rl.models.vision import PIXEL_STATS, VisionEncoderConfig
 
 QUANTIZERS = ("vq", "fsq")
+VQ_GRADIENTS = ("ste", "rotation")
 TARGET_INPUTS = ("frame", "difference")
 ACTIVATIONS = ("gelu",)  # exact (erf) GELU, as HF ViT "gelu"
 
@@ -157,8 +158,8 @@ class TokenizerConfig:
             if math.prod(self.fsq_levels) != self.n_e:
                 raise ValueError(f"fsq_levels {self.fsq_levels} give {math.prod(self.fsq_levels)} codes, "
                                  f"but n_e is {self.n_e}")
-        if self.vq_gradient not in ("ste", "rotation"):
-            raise ValueError(f"vq_gradient must be 'ste' or 'rotation', got {self.vq_gradient!r}")
+        if self.vq_gradient not in VQ_GRADIENTS:
+            raise ValueError(f"vq_gradient must be one of {VQ_GRADIENTS}, got {self.vq_gradient!r}")
         if self.quantizer == "fsq" and self.dead_code_restart:
             raise ValueError("dead_code_restart applies to quantizer 'vq' only (FSQ has no codebook)")
         if self.beta < 0:

@@ -8,6 +8,8 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from moto_rl.models.tokenizer.configuration import VQ_GRADIENTS
+
 logger = logging.getLogger(__name__)
 
 
@@ -16,9 +18,6 @@ class QuantizerOutput(NamedTuple):
     ids: torch.Tensor  # (B, Q) long
     loss: torch.Tensor  # () VQ loss (0 for FSQ)
     distances: torch.Tensor | None  # (B, Q, n_e) squared distances (VQ only)
-
-
-VQ_GRADIENTS = ("ste", "rotation")
 
 
 def rotate_to(z: torch.Tensor, q: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
