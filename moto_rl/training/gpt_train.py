@@ -163,8 +163,9 @@ def topk_accuracy(logits: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor, k
 class GPTTask:
     def __init__(self, cfg: GPTTrainConfig, train: TokenizedClips, held: TokenizedClips, device: torch.device):
         self.cfg, self.train, self.held, self.device = cfg, train, held, device
-        self.paraphrases = load_paraphrases(cfg.paraphrases) if cfg.paraphrases else {}
+        self.paraphrases: dict[str, list[str]] = {}
         if cfg.paraphrases:
+            self.paraphrases = load_paraphrases(cfg.paraphrases)
             known = set(train.instructions) - {NULL_INSTRUCTION}
             covered = sorted(known & set(self.paraphrases))
             logger.info("paraphrases for %d of %d training instructions", len(covered), len(known))
