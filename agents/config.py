@@ -132,6 +132,9 @@ class TrainConfig:
     eval_every: int = field(default=5000, metadata={"help": "env frames between evaluations"})
     eval_episodes: int = 10
     eval_seed: int = field(default=1000, metadata={"help": "env seed of the first evaluation episode"})
+    final_episodes: int = field(default=0, metadata={"help": "after training, the start and the final policy on this "
+                                                             "many fresh episodes (seeds 100000 on), into report.json; "
+                                                             "0 = skip"})
     ckpt_every: int = field(default=5000, metadata={"help": "env frames between checkpoints"})
     keep_checkpoints: int = 2
     out: str = field(default="runs/train", metadata={"help": "run folder"})
@@ -179,8 +182,9 @@ class TrainConfig:
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_episodes < 0:
-            raise ValueError(f"eval_episodes must be >= 0, got {self.eval_episodes}")
+        for name in ("eval_episodes", "final_episodes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         fpb = self.frames_per_batch
         if fpb % self.max_steps:
             raise ValueError(f"{self.algo} frames_per_batch ({fpb}) must be a multiple of max_steps "
@@ -202,7 +206,7 @@ class TrainConfig:
 
 
 # Fields that only steer how a run is carried out; the others define the experiment.
-RUN_CONTROL = ("frames", "resume", "progress", "threads", "wandb", "out", "keep_checkpoints")
+RUN_CONTROL = ("frames", "resume", "progress", "threads", "wandb", "out", "keep_checkpoints", "final_episodes")
 
 
 def uses_prior(cfg: TrainConfig) -> bool:

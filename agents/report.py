@@ -8,6 +8,8 @@ from typing import Any
 from moto_rl.agents.config import TrainConfig
 from moto_rl.utils.io import atomic_write_text
 
+FRESH_EVAL_SEED = 100_000  # the training-time evaluations use --eval-seed (1000) on
+
 
 def eval_row(frames: int, result) -> dict[str, Any]:
     """One evaluation (an :class:`~moto_rl.envs.evaluate.EvalResult`) at ``frames`` env frames."""
@@ -25,6 +27,42 @@ def write_report(cfg: TrainConfig, frames: int, evals: list[dict[str, Any]], tra
               "final_success": evals[-1]["success_rate"] if evals else None}
     atomic_write_text(run_dir / "report.json", json.dumps(report, indent=2))
     plot_success(report, run_dir / "success.png")
+    return report
+
+
+def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache: Path,
+               frames: int | None = None) -> float:
+    """Success rate of the Moto policy in ``policy_dir`` (deterministic, as the training-time
+    evaluations) on ``episodes`` episodes from seed ``FRESH_EVAL_SEED`` on, seeds no evaluation during
+    training sees. Cached in ``cache`` (JSON), recomputed when the folder, the settings or ``frames``
+    (the run's length, which tells a later policy in the same folder apart) change."""
+    key = {"policy": str(policy_dir), "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED,
+           "frames": frames}
+    if cache.is_file():
+        old = json.loads(cache.read_text())
+        if {k: old.get(k) for k in key} == key:
+            return old["success_rate"]
+    from moto_rl.envs.evaluate import evaluate_policy
+    from moto_rl.policy import MotoPolicy
+
+    res = evaluate_policy(MotoPolicy.from_pretrained(policy_dir).eval(), task, episodes, seed=FRESH_EVAL_SEED,
+                          max_steps=max_steps, execute_steps=1, mode="readout")
+    atomic_write_text(cache, json.dumps({**key, "success_rate": res.success_rate}))
+    return res.success_rate
+
+
+def add_fresh_eval(cfg: TrainConfig, start_policy: Path, report: dict[str, Any]) -> dict[str, Any]:
+    """The start and the final policy on ``cfg.final_episodes`` fresh episodes, added to the report
+    (``report["fresh_eval"]``) and to ``OUT/report.json``. Ten evaluation episodes on the same seeds
+    every time resolve a success rate to 0.1 and flatter every policy; these decide."""
+    n, run_dir = cfg.final_episodes, Path(cfg.out)
+    tag = f"{n}ep_{cfg.max_steps}steps"
+    pre = fresh_eval(start_policy, cfg.task, n, cfg.max_steps, run_dir / f"pre_rl_eval_{tag}.json")
+    final = fresh_eval(run_dir / "final", cfg.task, n, cfg.max_steps, run_dir / f"final_eval_{tag}.json",
+                       report["frames"])
+    report = {**report, "fresh_eval": {"episodes": n, "seed": FRESH_EVAL_SEED, "max_steps": cfg.max_steps,
+                                       "pre_rl_success": pre, "final_success": final}}
+    atomic_write_text(run_dir / "report.json", json.dumps(report, indent=2))
     return report
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from moto_rl.agents.config import TrainConfig
+from moto_rl.agents.report import add_fresh_eval
 from moto_rl.envs.collect import ensure_demos
 from moto_rl.envs.registry import get_task
 
@@ -108,7 +109,8 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
 
         return run_sb3_sac(cfg)
     prior = MotoPrior.from_pretrained(cfg.prior)
-    policy = MotoPolicy.from_pretrained(prepare_policy(cfg, prior)).eval()
+    start = prepare_policy(cfg, prior)
+    policy = MotoPolicy.from_pretrained(start).eval()
     if policy.config.image_size != prior.info.image_size or policy.config.dt != prior.dt:
         raise ValueError(f"the policy reads {policy.config.image_size}px frames at dt={policy.config.dt} but the "
                          f"prior {cfg.prior} uses {prior.info.image_size}px at dt={prior.dt}")
@@ -118,6 +120,12 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
     if msg := horizon_warning(cfg.max_steps, cfg.reward, lengths):
         logger.warning(msg)
     report = RLRun(cfg, policy, prior, clips).fit()
+    where = f"({Path(cfg.out) / 'report.json'}, {Path(cfg.out) / 'success.png'})"
     print(f"{cfg.algo} {cfg.task}: success {report['pre_rl_success']} before RL -> {report['final_success']} "
-          f"after {report['frames']} frames ({Path(cfg.out) / 'report.json'}, {Path(cfg.out) / 'success.png'})")
+          f"after {report['frames']} frames on {cfg.eval_episodes} evaluation episodes {where}")
+    if cfg.final_episodes:
+        fresh = add_fresh_eval(cfg, start, report)["fresh_eval"]
+        print(f"{cfg.algo} {cfg.task}: on {cfg.final_episodes} fresh episodes (seeds {fresh['seed']} on): "
+              f"{fresh['pre_rl_success']:.2f} before RL -> {fresh['final_success']:.2f} after")
+        report = {**report, "fresh_eval": fresh}
     return report

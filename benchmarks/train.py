@@ -37,29 +37,10 @@ import numpy as np
 from moto_rl.agents import TrainConfig
 from moto_rl.config import load_config, parse_overrides
 from moto_rl.agents.train import prepare_policy
+from moto_rl.agents.report import fresh_eval
 from moto_rl.agents.train import run as train
-from moto_rl.utils.io import atomic_write_text
 
-FINAL_EVAL_SEED = 100_000  # the training evaluations use seeds 1000, 1001, ...
 NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only"}
-
-
-def final_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache: Path, frames: int | None) -> float:
-    """Success of ``policy_dir`` (deterministic, as the training evaluations) on ``episodes`` fresh
-    seeds; cached in ``cache``, recomputed when the policy or the settings changed."""
-    key = {"policy": str(policy_dir), "episodes": episodes, "max_steps": max_steps, "seed": FINAL_EVAL_SEED,
-           "frames": frames}
-    if cache.is_file():
-        old = json.loads(cache.read_text())
-        if {k: old.get(k) for k in key} == key:
-            return old["success_rate"]
-    from moto_rl.envs.evaluate import evaluate_policy
-    from moto_rl.policy import MotoPolicy
-
-    res = evaluate_policy(MotoPolicy.from_pretrained(policy_dir).eval(), task, episodes, seed=FINAL_EVAL_SEED,
-                          max_steps=max_steps, execute_steps=1, mode="readout")
-    atomic_write_text(cache, json.dumps({**key, "success_rate": res.success_rate}))
-    return res.success_rate
 
 
 def main() -> None:
@@ -169,7 +150,7 @@ def report_final(args, start_policy: str, reports: dict) -> None:
     torch.set_num_threads(args.threads)
     n, out = args.final_episodes, Path(args.out)
     tag = f"{n}ep_{args.max_steps}steps"
-    pre = final_eval(Path(start_policy), args.task, n, args.max_steps, out / f"pre_rl_eval_{tag}.json", None)
+    pre = fresh_eval(Path(start_policy), args.task, n, args.max_steps, out / f"pre_rl_eval_{tag}.json", None)
     print(f"start policy on {n} fresh episodes: {pre:.3f}", flush=True)
     print(f"RESULT pre_rl_success_{n}ep {pre:.3f}")
     for algo, reps in reports.items():
@@ -183,7 +164,7 @@ def report_final(args, start_policy: str, reports: dict) -> None:
                 print(f"{algo} seed {seed}: ran to {rep['frames']} frames, its final policy is not the one at "
                       f"{args.frames} (left out of the {n}-episode evaluation)")
                 continue
-            rates.append(final_eval(run_dir / "final", args.task, n, args.max_steps,
+            rates.append(fresh_eval(run_dir / "final", args.task, n, args.max_steps,
                                     run_dir / f"final_eval_{tag}.json", rep["frames"]))
             print(f"{algo} seed {seed}: final policy on {n} fresh episodes: {rates[-1]:.3f}", flush=True)
         if rates:

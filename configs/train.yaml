@@ -8,6 +8,7 @@ max_steps: 125   # about the expert's episode (drawer-open: 102-108 env steps) +
                  # motion long after success, and over 200 steps its return stops telling success apart
 eval_every: 4000
 eval_episodes: 10
+final_episodes: 50   # at the end: start and final policy on 50 fresh episodes (seeds 100000 on)
 ckpt_every: 4000
 finetune_steps: 1500
 bc_weight: 1.0

@@ -118,6 +118,33 @@ def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     assert any(not torch.equal(before[k], after[k]) for k in after)
 
 
+def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path, monkeypatch):
+    """--final-episodes: the start and the final policy on fresh seeds (100000 on) go into
+    report.json; a rerun of the finished run reads them from their caches."""
+    import moto_rl.envs.evaluate as ev
+    from moto_rl.agents.report import FRESH_EVAL_SEED
+
+    seeds = []
+    real = ev.evaluate_policy
+
+    def spy(policy, task, episodes, seed=1000, **kw):
+        seeds.append(seed)
+        return real(policy, task, episodes, seed=seed, **kw)
+
+    monkeypatch.setattr(ev, "evaluate_policy", spy)
+    out = tmp_path / "fresh"
+    report = run(config(assets, out, "ppo", frames=16, final_episodes=2))
+    fresh = report["fresh_eval"]
+    assert fresh["episodes"] == 2 and fresh["seed"] == FRESH_EVAL_SEED
+    assert 0.0 <= fresh["pre_rl_success"] <= 1.0 and 0.0 <= fresh["final_success"] <= 1.0
+    assert json.loads((out / "report.json").read_text())["fresh_eval"] == fresh
+    assert seeds.count(FRESH_EVAL_SEED) == 2  # start and final, apart from the training evaluations
+    assert (out / "pre_rl_eval_2ep_8steps.json").is_file() and (out / "final_eval_2ep_8steps.json").is_file()
+    seeds.clear()
+    again = run(config(assets, out, "ppo", frames=16, final_episodes=2, resume=True))
+    assert again["fresh_eval"] == fresh and FRESH_EVAL_SEED not in seeds
+
+
 def test_cli_smoke(assets, tmp_path, capsys):
     from moto_rl.cli import main
 
@@ -147,6 +174,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
+    (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
     from moto_rl.cli import main
