@@ -156,6 +156,10 @@ class TrainConfig:
     bc_batch_size: int = field(default=32, metadata={"help": "demo samples per imitation batch"})
     demos: int = field(default=10, metadata={"help": "expert demos of the task (imitation and co-fine-tuning)"})
     demo_data: str = field(default="data/demos", metadata={"help": "demo folder (missing demos are collected)"})
+    self_imitation_top: float = field(default=0.0, metadata={"help": "self-imitation: rollouts whose reward return is in "
+                                                                     "this top fraction of the last 64 join the "
+                                                                     "imitation term's demos; 0 = off"})
+    self_imitation_keep: int = field(default=32, metadata={"help": "self-imitation: most rollouts kept (oldest dropped)"})
     ppo: PPOConfig = field(default_factory=PPOConfig)
     sac: SACConfig = field(default_factory=SACConfig)
 
@@ -179,7 +183,13 @@ class TrainConfig:
             raise ValueError("the sb3-sac baseline learns from the env reward: pass --reward env")
         if self.algo == "bc" and not self.imitation.active:
             raise ValueError("--algo bc trains on the imitation term alone: give it a weight (--bc-weight > 0)")
-        for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints"):
+        if not 0 <= self.self_imitation_top < 1:
+            raise ValueError(f"self_imitation_top must be in [0, 1), got {self.self_imitation_top}")
+        if self.self_imitation_top and self.algo not in ("ppo", "sac"):
+            raise ValueError(f"self-imitation learns from rollouts: use --algo ppo or sac, not {self.algo}")
+        if self.self_imitation_top and not self.imitation.active:
+            raise ValueError("self-imitation trains through the imitation term: give it a weight (--bc-weight > 0)")
+        for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints", "self_imitation_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("eval_episodes", "final_episodes"):

@@ -30,6 +30,7 @@ from moto_rl.agents.modules import make_actor
 from moto_rl.agents.ppo import PPO
 from moto_rl.agents.report import eval_row, write_report
 from moto_rl.agents.sac import SAC
+from moto_rl.agents.self_imitation import SelfImitation
 from moto_rl.envs.evaluate import evaluate_policy
 from moto_rl.envs.registry import get_task
 from moto_rl.policy import DemoClips, MotoPolicy
@@ -58,6 +59,23 @@ def rollout_stats(batch, max_steps: int) -> dict[str, float]:
     return out
 
 
+def make_self_imitation(cfg: TrainConfig, clips: DemoClips | None, prior, task: str,
+                        instruction: str) -> SelfImitation | None:
+    """The self-imitation buffer when ``--self-imitation-top`` is on (stored like the demos; motion
+    ids from the prior's tokenizer when the demos carry them), else None."""
+    if not cfg.self_imitation_top:
+        return None
+    if clips is None:
+        raise ValueError("self-imitation needs the imitation term's demos")
+    from moto_rl.training.gpt_train import tokenize_episode
+
+    tokenize = (None if clips.ids is None else
+                (lambda eps: [tokenize_episode(prior.tokenizer, ep, prior.dt) for ep in eps]))
+    frame_step = int(clips.episodes[0].meta.get("frame_step", 1))
+    return SelfImitation(clips, cfg.self_imitation_top, cfg.self_imitation_keep, frame_step,
+                         {"task": task, "instruction": instruction}, tokenize)
+
+
 class RLRun:
     def __init__(self, cfg: TrainConfig, policy: MotoPolicy, prior, clips: DemoClips | None):
         self.cfg, self.policy = cfg, policy
@@ -71,6 +89,7 @@ class RLRun:
         state_dim = tenv.observation_spec["observation"].shape[-1]
         self.actor = make_actor(policy, self.instruction, tenv.action_spec, cfg.precision)
         self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed, cfg.precision)
+        self.self_imitation = make_self_imitation(cfg, clips, prior, spec.name, self.instruction)
         algo_cfg = cfg.sac if cfg.algo == "sac" else cfg.ppo  # bc follows PPO's update schedule
         self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)
@@ -83,6 +102,7 @@ class RLRun:
     def _state(self) -> dict[str, Any]:
         return {"frames": self.frames, "rng": rng_state(), "env": self.env.state_dict(),
                 "imitation": self.imitation.state_dict(),
+                "self_imitation": self.self_imitation.state_dict() if self.self_imitation else {},
                 "modules": {k: {n: t for n, t in m.state_dict().items() if "text_encoder" not in n}
                             for k, m in self.algo.modules.items()},
                 "optimizers": {k: o.state_dict() for k, o in self.algo.optimizers.items()},
@@ -106,6 +126,9 @@ class RLRun:
         self.algo.extra_load(ckpt)
         self.env.load_state_dict(state["env"])
         self.imitation.load_state_dict(state["imitation"])
+        if self.self_imitation is not None:
+            self.self_imitation.load_state_dict(state["self_imitation"])
+            self.imitation.clips = self.self_imitation.clips()
         self.frames = int(state["frames"])
         self.evals, self.log_rows = json.loads(state["evals"]), json.loads(state["log"])
         self._rng = state["rng"]
@@ -163,6 +186,10 @@ class RLRun:
                 n = cfg.frames_per_batch if batch is None else batch.numel()
                 self.frames += n
                 stats = {} if batch is None else rollout_stats(batch, cfg.max_steps)
+                if self.self_imitation is not None:
+                    space = self.env.seeded.action_space
+                    stats.update(self.self_imitation.add(batch, cfg.max_steps, space.low, space.high))
+                    self.imitation.clips = self.self_imitation.clips()
                 metrics = self.algo.update(batch, self.frames)
                 row = {"frames": self.frames, **stats, **metrics}
                 self.log_rows.append(row)

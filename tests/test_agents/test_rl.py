@@ -65,9 +65,13 @@ def test_same_seed_same_result(assets, tmp_path, algo):
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, monkeypatch):
-    whole = run(config(assets, tmp_path / "whole", algo))
+@pytest.mark.parametrize("algo,extra", [("ppo", {}), ("sac", {}),
+                                        ("ppo", {"self_imitation_top": 0.5, "self_imitation_keep": 3})])
+def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, extra, monkeypatch):
+    def cfg(*a, **kw):  # every run of this test carries the extra settings
+        return config(*a, **{**extra, **kw})
+
+    whole = run(cfg(assets, tmp_path / "whole", algo))
     from moto_rl.agents import loop
 
     calls = {"n": 0}
@@ -82,13 +86,13 @@ def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, monkeyp
 
     monkeypatch.setattr(loop.RLRun, "save", crash_after_first_checkpoint)
     with pytest.raises(KeyboardInterrupt):
-        run(config(assets, tmp_path / "broken", algo))
+        run(cfg(assets, tmp_path / "broken", algo))
     monkeypatch.setattr(loop.RLRun, "save", real)
     with pytest.raises(ValueError, match="--resume true"):
-        run(config(assets, tmp_path / "broken", algo))
+        run(cfg(assets, tmp_path / "broken", algo))
     with pytest.raises(ValueError, match="reward_context: 'chunked' -> 'sliding'"):
-        run(config(assets, tmp_path / "broken", algo, resume=True, reward_context="sliding"))
-    resumed = run(config(assets, tmp_path / "broken", algo, resume=True))
+        run(cfg(assets, tmp_path / "broken", algo, resume=True, reward_context="sliding"))
+    resumed = run(cfg(assets, tmp_path / "broken", algo, resume=True))
     assert resumed["train"] == whole["train"] and resumed["evals"] == whole["evals"]
     pw, pr = params(tmp_path / "whole"), params(tmp_path / "broken")
     assert all(torch.equal(pw[k], pr[k]) for k in pw)
@@ -145,6 +149,50 @@ def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path
     assert again["fresh_eval"] == fresh and FRESH_EVAL_SEED not in seeds
 
 
+def test_self_imitation_keeps_the_best_ranked_rollouts_whatever_their_success():
+    """Episodes are ranked by their reward return alone (success is only reported), stored like the
+    demos (a frame every frame_step env steps, the executed, clipped actions) and join the clips."""
+    import numpy as np
+    from tensordict import TensorDict
+
+    from moto_rl.agents.self_imitation import SelfImitation
+    from moto_rl.policy import DemoClips
+
+    demos = DemoClips([demo(s) for s in range(2)], None, dt=2, steps=2, chunk=2)
+    sil = SelfImitation(demos, top=0.25, keep=2, frame_step=2, meta={"task": "reach", "instruction": "reach"})
+    n, t = 4, 8
+    reward = torch.zeros(n, t)
+    reward[:, -1] = torch.tensor([1.0, 5.0, 3.0, 2.0])
+    success = torch.zeros(n, t, dtype=torch.bool)
+    success[[0, 2, 3], -1] = True  # the best-scored episode is the one that fails
+    pixels = torch.arange(n * (t + 1), dtype=torch.uint8).repeat_interleave(32 * 32 * 3).reshape(n, t + 1, 32, 32, 3)
+    action = torch.full((n * t, 4), 3.0)
+    batch = TensorDict({"pixels": pixels[:, :-1].reshape(n * t, 32, 32, 3), "action": action,
+                        "next": TensorDict({"reward": reward.reshape(-1, 1), "success": success.reshape(-1, 1),
+                                            "pixels": pixels[:, 1:].reshape(n * t, 32, 32, 3)}, [n * t])}, [n * t])
+    m = sil.add(batch, t, -np.ones(4, np.float32), np.ones(4, np.float32))
+    assert m["sil_kept_batch"] == 1 and m["sil_kept_success"] == 0.0 and m["sil_buffer"] == 1
+    ep = sil.episodes[0]
+    assert list(ep.frame_index) == [0, 2, 4, 6, 8] and ep.frames[-1, 0, 0, 0] == (t + 1) + t  # episode 1's last frame
+    assert ep.frames[1, 0, 0, 0] == (t + 1) + 2 and np.all(ep.actions == 1.0) and not ep.success
+    assert len(sil.clips()) == len(demos) + 4  # its frames at steps 0..6 start samples
+    for _ in range(2):
+        sil.add(batch, t, -np.ones(4, np.float32), np.ones(4, np.float32))
+    assert len(sil.episodes) == 2  # keep=2: the oldest dropped
+    again = SelfImitation(demos, top=0.25, keep=2, frame_step=2, meta={"task": "reach", "instruction": "reach"})
+    again.load_state_dict(sil.state_dict())
+    assert again.returns == sil.returns and all(np.array_equal(a.frames, b.frames) and
+                                                np.array_equal(a.actions, b.actions)
+                                                for a, b in zip(again.episodes, sil.episodes))
+
+
+def test_self_imitation_in_a_run_logs_what_it_keeps(assets, tmp_path):
+    report = run(config(assets, tmp_path / "sil", "ppo", self_imitation_top=0.5, self_imitation_keep=3))
+    rows = report["train"]
+    assert all(0 <= r["sil_kept_success"] <= 1 and r["sil_buffer"] <= 3 for r in rows)
+    assert rows[-1]["sil_buffer"] >= 1
+
+
 def test_cli_smoke(assets, tmp_path, capsys):
     from moto_rl.cli import main
 
@@ -175,6 +223,10 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
+    (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
+    (["--algo", "bc", "--self-imitation-top", "0.2"], "self-imitation learns from rollouts"),
+    (["--self-imitation-top", "0.2", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"],
+     "self-imitation trains through the imitation term"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
     from moto_rl.cli import main
