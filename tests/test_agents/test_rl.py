@@ -202,9 +202,10 @@ def test_cli_smoke(assets, tmp_path, capsys):
                  "--ckpt_every", "100", "--eval_episodes", "1", "--ppo.frames_per_batch", "100",
                  "--ppo.minibatch_size", "50", "--ppo.epochs", "1", "--demos", "2", "--bc-batch-size", "4",
                  "--demo-data", str(assets / "demos"), "--bc-weight", "0.5", "--out", str(out), "--progress", "false",
-                 "--reward", "moto+success"]) == 0
+                 "--reward", "moto+success", "--final-episodes", "2"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["frames"] == 200 and len(report["train"]) == 2
+    assert report["fresh_eval"]["episodes"] == 2
     assert "success" in capsys.readouterr().out and list((out / "tb").iterdir())
 
 
