@@ -19,7 +19,9 @@ the last five evaluations of each seed, 50 episodes instead of 10); the plot goe
 and every Moto run's final policy (runs that ended at the budget) on N fresh episodes (seeds
 100000 on, apart from the training evaluations'), cached beside each run: 10-episode evaluations
 cannot tell 0.9 from 1.0. The success of the PPO and SAC runs' own (sampled) rollouts is printed
-per 10k frames, with RESULT lines for the first and last 10k.
+per 10k frames, with RESULT lines for the first and last 10k; for runs with self-imitation
+(``--set self_imitation_top=0.25``) also how many rollouts the reward kept and how many of those
+really succeeded (``*_self_imitation_kept_success``).
 
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
         [--eval-every 5000] [--eval-episodes 10] [--threads 1] [--max-steps 200]
@@ -126,7 +128,7 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
     scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
     first and the last block. The evaluations above measure the deterministic policy instead."""
     for algo in ("ppo", "sac"):
-        firsts, lasts = [], []
+        firsts, lasts, kept_rates = [], [], []
         for rep in reports.get(algo, []):
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
             if not rows:
@@ -139,9 +141,18 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
             lasts.append(means[-1])
             print(f"{algo} seed {rep['seed']}: sampled-rollout success per {block // 1000}k frames: "
                   + " ".join(f"{m:.2f}" for m in means))
+            kept = [(r["sil_kept_success"] * r["sil_kept_batch"], r["sil_kept_batch"]) for r in rows
+                    if r.get("sil_kept_batch")]
+            if kept:  # a self-imitation run: how often the episodes the reward kept really succeeded
+                rate = sum(k for k, _ in kept) / sum(n for _, n in kept)
+                kept_rates.append(rate)
+                print(f"{algo} seed {rep['seed']}: self-imitation kept {sum(n for _, n in kept):.0f} episodes, "
+                      f"{rate:.2f} of them successes")
         if firsts:
             print(f"RESULT {NAMES[algo]}_sampled_success_first{block // 1000}k {np.mean(firsts):.3f}")
             print(f"RESULT {NAMES[algo]}_sampled_success_last{block // 1000}k {np.mean(lasts):.3f}")
+        if kept_rates:
+            print(f"RESULT {NAMES[algo]}_self_imitation_kept_success {np.mean(kept_rates):.3f}")
 
 
 def report_final(args, start_policy: str, reports: dict) -> None:
