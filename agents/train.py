@@ -124,8 +124,8 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
     print(f"{cfg.algo} {cfg.task}: success {report['pre_rl_success']} before RL -> {report['final_success']} "
           f"after {report['frames']} frames on {cfg.eval_episodes} evaluation episodes {where}")
     if cfg.final_episodes:
-        fresh = add_fresh_eval(cfg, start, report)["fresh_eval"]
+        report = add_fresh_eval(cfg, start, report)
+        fresh = report["fresh_eval"]
         print(f"{cfg.algo} {cfg.task}: on {cfg.final_episodes} fresh episodes (seeds {fresh['seed']} on): "
               f"{fresh['pre_rl_success']:.2f} before RL -> {fresh['final_success']:.2f} after")
-        report = {**report, "fresh_eval": fresh}
     return report
