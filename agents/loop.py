@@ -59,14 +59,12 @@ def rollout_stats(batch, max_steps: int) -> dict[str, float]:
     return out
 
 
-def make_self_imitation(cfg: TrainConfig, clips: DemoClips | None, prior, task: str,
+def make_self_imitation(cfg: TrainConfig, clips: DemoClips, prior, task: str,
                         instruction: str) -> SelfImitation | None:
     """The self-imitation buffer when ``--self-imitation-top`` is on (stored like the demos; motion
     ids from the prior's tokenizer when the demos carry them), else None."""
     if not cfg.self_imitation_top:
-        return None
-    if clips is None:
-        raise ValueError("self-imitation needs the imitation term's demos")
+        return None  # on, the config has checked that the imitation term (and so ``clips``) is active
     from moto_rl.training.gpt_train import tokenize_episode
 
     tokenize = (None if clips.ids is None else

@@ -54,19 +54,20 @@ class SelfImitation:
             succ = (nxt["success"].reshape(len(rets), max_steps).numpy().astype(bool) if "success" in nxt.keys()
                     else np.zeros((len(rets), max_steps), bool))
             steps = np.arange(0, max_steps + 1, self.frame_step)
-            new = []
-            for i in chosen:
-                frames = np.concatenate([pix[i], last[i][None]])[steps]
-                new.append(Episode(frames=np.ascontiguousarray(frames), frame_index=steps.astype(np.int32),
-                                   actions=act[i], rewards=rew[i], successes=succ[i],
-                                   states=np.zeros((max_steps + 1, 0), np.float32),
-                                   meta={**self.meta, "length": max_steps, "success": bool(succ[i].any())}))
+            new = [self._episode(np.ascontiguousarray(np.concatenate([pix[i], last[i][None]])[steps]),
+                                 steps.astype(np.int32), act[i], rew[i], succ[i]) for i in chosen]
             self.episodes = (self.episodes + new)[-self.keep:]
             if self.tokenize is not None:
                 self.ids = (self.ids + self.tokenize(new))[-self.keep:]
         return {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen)),
                 "sil_kept_success": float(np.mean([succ[i].any() for i in chosen])) if chosen else 0.0,
                 "sil_buffer": float(len(self.episodes))}
+
+    def _episode(self, frames, frame_index, actions, rewards, successes) -> Episode:
+        """A kept rollout as an in-memory episode (no simulator states: the imitation term reads none)."""
+        return Episode(frames=frames, frame_index=frame_index, actions=actions, rewards=rewards, successes=successes,
+                       states=np.zeros((len(actions) + 1, 0), np.float32),
+                       meta={**self.meta, "length": len(actions), "success": bool(successes.any())})
 
     def clips(self) -> DemoClips:
         """The demos and the kept episodes, as one set of imitation clips."""
@@ -94,11 +95,8 @@ class SelfImitation:
         self.returns = [float(r) for r in state["returns"]]
         self.episodes, self.ids = [], []
         for i in range(int(state["n"])):
-            succ = state["successes"][i].numpy()
-            length = len(state["actions"][i])
-            self.episodes.append(Episode(frames=state["frames"][i].numpy(), frame_index=state["frame_index"].numpy(),
-                                         actions=state["actions"][i].numpy(), rewards=state["rewards"][i].numpy(),
-                                         successes=succ, states=np.zeros((length + 1, 0), np.float32),
-                                         meta={**self.meta, "length": length, "success": bool(succ.any())}))
+            self.episodes.append(self._episode(state["frames"][i].numpy(), state["frame_index"].numpy(),
+                                               state["actions"][i].numpy(), state["rewards"][i].numpy(),
+                                               state["successes"][i].numpy()))
             if "ids" in state:
                 self.ids.append(state["ids"][i].numpy())

@@ -38,8 +38,8 @@ import numpy as np
 
 from moto_rl.agents import TrainConfig
 from moto_rl.config import load_config, parse_overrides
-from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.report import fresh_eval
+from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 
 NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only"}
