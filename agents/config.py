@@ -160,6 +160,10 @@ class TrainConfig:
                                                                      "this top fraction of the last 64 join the "
                                                                      "imitation term's demos; 0 = off"})
     self_imitation_keep: int = field(default=32, metadata={"help": "self-imitation: most rollouts kept (oldest dropped)"})
+    action_std: float = field(default=0.0, metadata={"help": "exploration noise at the start of RL: the Gaussian actor's "
+                                                             "std per action dimension (the policy's log_std is set "
+                                                             "to its log); 0 = keep the policy's (0.3 after "
+                                                             "co-fine-tuning)"})
     ppo: PPOConfig = field(default_factory=PPOConfig)
     sac: SACConfig = field(default_factory=SACConfig)
 
@@ -192,6 +196,11 @@ class TrainConfig:
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints", "self_imitation_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.action_std < 0:
+            raise ValueError(f"action_std must be > 0 (or 0 to keep the policy's), got {self.action_std}")
+        if self.action_std and self.algo in ("bc", "sb3-sac"):
+            raise ValueError(f"action_std sets the Moto actor's exploration noise: use --algo ppo or sac, "
+                             f"not {self.algo}")
         for name in ("eval_episodes", "final_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")

@@ -226,6 +226,8 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
     (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
     (["--algo", "bc", "--self-imitation-top", "0.2"], "self-imitation learns from rollouts"),
+    (["--action-std", "-0.1"], "action_std must be > 0 (or 0 to keep the policy's), got -0.1"),
+    (["--algo", "bc", "--action-std", "0.1"], "action_std sets the Moto actor's exploration noise"),
     (["--self-imitation-top", "0.2", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"],
      "self-imitation trains through the imitation term"),
 ])
@@ -298,6 +300,23 @@ def test_the_action_std_gets_its_own_learning_rate(assets):
     assert sum(len(g["params"]) for g in groups) == sum(1 for p in policy.parameters() if p.requires_grad)
     with pytest.raises(ValueError, match="ppo std_lr must be >= 0"):
         PPOConfig(std_lr=-1.0)
+
+
+def test_action_std_sets_the_start_noise_and_a_resume_keeps_the_trained_one(assets, tmp_path, monkeypatch):
+    from moto_rl.agents import loop
+
+    assert not torch.allclose(MotoPolicy.from_pretrained(assets / "policy").std(), torch.tensor(0.1))
+    ppo = PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, std_lr=0.05)
+    run(config(assets, tmp_path / "run", action_std=0.1, ppo=ppo))
+    trained = MotoPolicy.from_pretrained(tmp_path / "run" / "final").std()
+    # started at 0.1 and trained from there (two updates at std_lr 0.05 move log_std by at most ~0.2)
+    assert not torch.allclose(trained, torch.tensor(0.1)) and torch.allclose(trained, torch.tensor(0.1), rtol=0.3)
+    seen, resume = [], loop.RLRun.resume
+    monkeypatch.setattr(loop.RLRun, "resume", lambda self: (resume(self), seen.append(self.policy.std().clone()))[0])
+    run(config(assets, tmp_path / "run", action_std=0.1, ppo=ppo, frames=48, resume=True))
+    assert torch.equal(seen[0], trained)  # the checkpoint's std, not 0.1 again
+    with pytest.raises(ValueError, match="action_std 1e-05 is outside the policy's range"):
+        run(config(assets, tmp_path / "tiny", action_std=1e-5))
 
 
 def test_a_setting_added_after_a_run_started_resumes_at_its_default(assets, tmp_path):
