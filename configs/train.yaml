@@ -17,6 +17,8 @@ bc_schedule: linear
 bc_decay_frames: 50000
 motion_weight: 0.1
 demos: 10
+action_std: 0.1   # exploration noise at the start of RL; co-fine-tuning leaves 0.3, where sampled
+                  # rollouts succeed ~0.6 while the mean action succeeds 0.9 (benchmarks/RESULTS.md)
 ppo:
   frames_per_batch: 2000   # 16 episodes per update
   lmbda: 1.0               # episode-level credit: the reward's signal comes where the drawer opens
