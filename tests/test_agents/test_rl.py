@@ -309,7 +309,7 @@ def test_action_std_sets_the_start_noise_and_a_resume_keeps_the_trained_one(asse
     ppo = PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, std_lr=0.05)
     run(config(assets, tmp_path / "run", action_std=0.1, ppo=ppo))
     trained = MotoPolicy.from_pretrained(tmp_path / "run" / "final").std()
-    # started at 0.1 and trained from there (two updates at std_lr 0.05 move log_std by at most ~0.2)
+    # started at 0.1 and trained from there (8 Adam steps at std_lr 0.05 move log_std by at most 0.4)
     assert not torch.allclose(trained, torch.tensor(0.1)) and torch.allclose(trained, torch.tensor(0.1), rtol=0.3)
     seen, resume = [], loop.RLRun.resume
     monkeypatch.setattr(loop.RLRun, "resume", lambda self: (resume(self), seen.append(self.policy.std().clone()))[0])
