@@ -12,7 +12,6 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import math
 import random
 import time
 from dataclasses import asdict
@@ -60,17 +59,6 @@ def rollout_stats(batch, max_steps: int) -> dict[str, float]:
     return out
 
 
-def set_action_std(policy: MotoPolicy, std: float) -> None:
-    """Set the Gaussian actor's std (the policy's ``log_std``) to ``std`` in every action dimension,
-    refusing a value outside the policy's clamp, where it would not take effect."""
-    lo, hi = policy.config.log_std_min, policy.config.log_std_max
-    if not math.exp(lo) <= std <= math.exp(hi):
-        raise ValueError(f"action_std {std} is outside the policy's range [{math.exp(lo):.4g}, {math.exp(hi):.4g}] "
-                         f"(log_std_min {lo}, log_std_max {hi})")
-    with torch.no_grad():
-        policy.log_std.fill_(math.log(std))
-
-
 def make_self_imitation(cfg: TrainConfig, clips: DemoClips, prior, task: str,
                         instruction: str) -> SelfImitation | None:
     """The self-imitation buffer when ``--self-imitation-top`` is on (stored like the demos; motion
@@ -98,7 +86,7 @@ class RLRun:
         tenv = self.env.torchrl
         state_dim = tenv.observation_spec["observation"].shape[-1]
         if cfg.action_std:
-            set_action_std(policy, cfg.action_std)  # a resume loads the checkpoint's std over it
+            policy.set_std(cfg.action_std)  # a resume loads the checkpoint's std over it
         self.actor = make_actor(policy, self.instruction, tenv.action_spec, cfg.precision)
         self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed, cfg.precision)
         self.self_imitation = make_self_imitation(cfg, clips, prior, spec.name, self.instruction)

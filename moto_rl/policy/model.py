@@ -165,6 +165,16 @@ class MotoPolicy(nn.Module, PretrainedMixin):
     def std(self) -> torch.Tensor:
         return self.log_std.clamp(self.config.log_std_min, self.config.log_std_max).exp()
 
+    def set_std(self, std: float) -> None:
+        """Set the Gaussian actor's std to ``std`` in every action dimension, refusing a value outside
+        the ``log_std`` clamp, where it would not take effect."""
+        lo, hi = self.config.log_std_min, self.config.log_std_max
+        if not np.exp(lo) <= std <= np.exp(hi):
+            raise ValueError(f"action_std {std} is outside the policy's range [{np.exp(lo):.4g}, {np.exp(hi):.4g}] "
+                             f"(log_std_min {lo}, log_std_max {hi})")
+        with torch.no_grad():
+            self.log_std.fill_(float(np.log(std)))
+
     def loc_scale(self, frames: Frames, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Gaussian parameters of the next action: loc (B, A) = first action of the read-out chunk,
         scale (B, A) = the learned std."""
