@@ -20,6 +20,10 @@ and the AUC of each chunked reward window (8 pairs) alone: where in the episode 
 ``--cache DIR`` keeps the rollouts (``DIR/<task>_<seed>_<steps>.npz``), so another prior or
 score is compared on the very same episodes without the simulator.
 
+``--action-std S`` samples the actions with std ``S`` (RL's ``--action-std``) instead of the std
+the policy folder holds, for the start policy and every ``--against`` policy; the cache file names
+carry it (``..._std0.1.npz``).
+
 ``--against P1,P2`` rolls other policies (for example RL-fine-tuned ones) out the same way, on the
 same seeds, and asks whether the prior prefers their motion to the start policy's: per policy, its
 sampled success rate, its mean return, and the AUC of its episodes against the start policy's
@@ -101,12 +105,16 @@ def auc(pos: np.ndarray, neg: np.ndarray) -> float:
 
 def cached_rollouts(args, policy_dir: str, suffix: str) -> list[tuple[np.ndarray, bool]]:
     """``--episodes`` sampled rollouts of ``policy_dir``, from ``--cache`` when it holds them."""
+    if args.action_std:
+        suffix += f"_std{args.action_std:g}"
     cache = Path(args.cache) / f"{args.task}_{args.seed}_{args.steps}{suffix}.npz" if args.cache else None
     if cache is not None and cache.is_file():
         d = np.load(cache)
         eps = [(d[f"frames_{i}"], bool(d["success"][i])) for i in range(len(d["success"]))][:args.episodes]
     else:
         policy = MotoPolicy.from_pretrained(policy_dir).eval()
+        if args.action_std:
+            policy.set_std(args.action_std)
         eps = rollouts(policy, args.task, args.episodes, args.seed, args.steps)
         if cache is not None:
             cache.parent.mkdir(parents=True, exist_ok=True)
@@ -128,12 +136,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=5000)
     ap.add_argument("--models", default="moto-metaworld", help="comma-separated priors (names or folders)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--action-std", type=float, default=0.0,
+                    help="sample actions with this std (RL's --action-std); 0 = the std the policy folder holds")
     ap.add_argument("--cache", default="", help="episode cache folder ('' = no cache)")
     ap.add_argument("--against", default="", help="comma-separated policies rolled out the same way and "
                     "compared with the start policy's successes")
     ap.add_argument("--examples", default="", help="write a strip of a successful and a failed episode here "
                     "(and one per --against policy beside it, named <stem>_against<i>)")
     args = ap.parse_args()
+    if args.action_std < 0:
+        ap.error(f"--action-std must be >= 0 (0 = the policy's own std), got {args.action_std}")
     torch.set_num_threads(args.threads)
     t0 = time.time()
     eps = cached_rollouts(args, args.policy, "")
