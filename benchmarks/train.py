@@ -26,6 +26,7 @@ really succeeded (``*_self_imitation_kept_success``).
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
         [--eval-every 5000] [--eval-episodes 10] [--threads 1] [--max-steps 200]
         [--set ppo.lmbda=1.0 --set ...]   # any other `moto-rl train` setting, for every run
+                                          # (action_std: the Moto RL runs only)
         [--final-episodes 50]
 """
 from __future__ import annotations
@@ -97,7 +98,10 @@ def main() -> None:
                            eval_episodes=args.eval_episodes, out=str(run_dir),
                            resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
                            reward_context=args.reward_context, progress=False, demo_data=args.data)
-                rep = train(load_config(TrainConfig, overrides={**run, **sets}))
+                # the exploration noise is the Moto actor's: the imitation-only control samples no
+                # actions and SB3's SAC has its own actor, so the setting does not reach them
+                own = {k: v for k, v in sets.items() if not (k == "action_std" and algo in ("bc", "sb3-sac"))}
+                rep = train(load_config(TrainConfig, overrides={**run, **own}))
             reports.setdefault(algo, []).append(dict(rep, seed=seed))
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
     # a run extended past this budget (a later, longer benchmark) is read at the budget
