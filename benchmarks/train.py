@@ -1,7 +1,8 @@
 """RL fine-tuning on drawer-open: does Moto's likelihood alone make the co-fine-tuned policy better?
 
-One co-fine-tuned starting policy (``moto-rl finetune-policy`` defaults, 10 demos) is shared by
-every run. Then, with the same frame budget, evaluation cadence and seeds:
+One co-fine-tuned starting policy (``moto-rl finetune-policy`` defaults, 10 demos; ``--set demos=N``
+co-fine-tunes it on N and every run imitates those N) is shared by every run. Then, with the same
+frame budget, evaluation cadence and seeds:
 
 * ``ppo``     PPO + imitation, MotoReward only (no env reward): ``moto-rl train --algo ppo``;
 * ``sac``     SAC + imitation, MotoReward only: ``moto-rl train --algo sac``;
@@ -74,13 +75,15 @@ def main() -> None:
     args = ap.parse_args()
     out = Path(args.out)
     policy = args.policy
+    sets = parse_overrides(args.set)
     if not policy and not args.report_only:  # the default recipe's co-fine-tuned start, shared by every run
         from moto_rl.prior import MotoPrior
 
+        # co-fine-tuned on the demos the runs imitate (``--set demos=N``)
+        demos = {"demos": sets["demos"]} if "demos" in sets else {}
         start = TrainConfig(task=args.task, prior=args.model, demo_data=args.data, finetune_steps=args.finetune_steps,
-                            out=str(out), threads=args.threads, progress=False)
+                            out=str(out), threads=args.threads, progress=False, **demos)
         policy = str(prepare_policy(start, MotoPrior.from_pretrained(args.model)))
-    sets = parse_overrides(args.set)
     reports: dict[str, list[dict]] = {}
     for algo in args.algos.split(","):
         for seed in [int(s) for s in args.seeds.split(",")]:
