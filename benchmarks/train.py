@@ -9,7 +9,10 @@ frame budget, evaluation cadence and seeds:
 * ``sb3-sac`` stable-baselines3 SAC on the state with the env's dense reward (baseline);
 * ``bc``      the imitation-only control: PPO's optimizer steps on the imitation term alone, no
               env steps and no reward (``moto-rl train --algo bc``), so that PPO's gain over it is
-              the reward's doing (add it with ``--algos ppo,sac,sb3-sac,bc``).
+              the reward's doing (add it with ``--algos ppo,sac,sb3-sac,bc``);
+* ``ppo-env`` the reward's upper bound: PPO + imitation exactly as ``ppo``, rewarded by the env's
+              dense reward instead of MotoReward (``moto-rl train --algo ppo --reward env``), so
+              that a gap between it and ``ppo`` is the reward's, not the RL's.
 
 The pre-RL success is the starting policy's evaluation (first eval of the PPO runs). Runs resume
 when the benchmark is restarted (``moto-rl train --resume true``), finished ones are skipped. Ends
@@ -44,7 +47,11 @@ from moto_rl.agents.report import fresh_eval
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 
-NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only"}
+NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only",
+         "ppo-env": "ppo_env"}
+# what each benchmark algo runs as: (moto-rl train --algo, --reward)
+RUNS = {"ppo": ("ppo", "moto"), "sac": ("sac", "moto"), "sb3-sac": ("sb3-sac", "env"), "bc": ("bc", "moto"),
+        "ppo-env": ("ppo", "env")}
 
 
 def main() -> None:
@@ -86,6 +93,8 @@ def main() -> None:
         policy = str(prepare_policy(start, MotoPrior.from_pretrained(args.model)))
     reports: dict[str, list[dict]] = {}
     for algo in args.algos.split(","):
+        if algo not in RUNS:
+            ap.error(f"unknown algo {algo!r} in --algos; choose from {', '.join(RUNS)}")
         for seed in [int(s) for s in args.seeds.split(",")]:
             run_dir = out / f"{algo}_seed{seed}"
             rep_path = run_dir / "report.json"
@@ -95,7 +104,7 @@ def main() -> None:
                 print(f"{algo} seed {seed}: not at {args.frames} frames yet (left out)", flush=True)
                 continue
             else:
-                run = dict(task=args.task, algo=algo, reward="env" if algo == "sb3-sac" else "moto",
+                run = dict(task=args.task, algo=RUNS[algo][0], reward=RUNS[algo][1],
                            policy=policy, prior=args.model, frames=args.frames, seed=seed,
                            max_steps=args.max_steps, eval_every=args.eval_every, ckpt_every=args.eval_every,
                            eval_episodes=args.eval_episodes, out=str(run_dir),
@@ -112,7 +121,7 @@ def main() -> None:
                for a, reps in reports.items()}
     plot(reports, out / f"success_vs_frames_{args.frames}.png", args.task)
     # the Moto start policy's success (the sb3 baseline starts from scratch and has none)
-    pre = [r["pre_rl_success"] for a in ("ppo", "sac", "bc") for r in reports.get(a, [])]
+    pre = [r["pre_rl_success"] for a in ("ppo", "sac", "bc", "ppo-env") for r in reports.get(a, [])]
     if pre:
         print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
     at_budget = {a: float(np.mean([r["evals"][-1]["success_rate"] for r in reps])) for a, reps in reports.items()}
@@ -134,7 +143,7 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
     """The success rate of the RL runs' own rollouts (sampled actions, the episodes the reward
     scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
     first and the last block. The evaluations above measure the deterministic policy instead."""
-    for algo in ("ppo", "sac"):
+    for algo in ("ppo", "sac", "ppo-env"):
         firsts, lasts, kept_rates = [], [], []
         for rep in reports.get(algo, []):
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
@@ -199,7 +208,8 @@ def plot(reports: dict, path: Path, task: str) -> None:
     for algo, reps in reports.items():
         frames = [e["frames"] for e in reps[0]["evals"]]
         succ = np.array([[e["success_rate"] for e in r["evals"]][:len(frames)] for r in reps])
-        kind = {"sb3-sac": "env reward", "bc": "imitation only, no reward"}.get(algo, "MotoReward")
+        kind = {"sb3-sac": "env reward", "ppo-env": "env reward", "bc": "imitation only, no reward"}.get(
+            algo, "MotoReward")
         label = f"{algo} ({kind}, {len(reps)} seeds)"
         ax.plot(frames, succ.mean(0), "o-", label=label)
         ax.fill_between(frames, succ.min(0), succ.max(0), alpha=0.2)
