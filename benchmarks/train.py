@@ -83,6 +83,10 @@ def main() -> None:
     out = Path(args.out)
     policy = args.policy
     sets = parse_overrides(args.set)
+    algos = args.algos.split(",")
+    unknown = [a for a in algos if a not in RUNS]
+    if unknown:  # before any training: a typo must not surface after an hour of the runs before it
+        ap.error(f"unknown algo {unknown[0]!r} in --algos; choose from {', '.join(RUNS)}")
     if not policy and not args.report_only:  # the default recipe's co-fine-tuned start, shared by every run
         from moto_rl.prior import MotoPrior
 
@@ -92,9 +96,7 @@ def main() -> None:
                             out=str(out), threads=args.threads, progress=False, **demos)
         policy = str(prepare_policy(start, MotoPrior.from_pretrained(args.model)))
     reports: dict[str, list[dict]] = {}
-    for algo in args.algos.split(","):
-        if algo not in RUNS:
-            ap.error(f"unknown algo {algo!r} in --algos; choose from {', '.join(RUNS)}")
+    for algo in algos:
         for seed in [int(s) for s in args.seeds.split(",")]:
             run_dir = out / f"{algo}_seed{seed}"
             rep_path = run_dir / "report.json"
@@ -112,7 +114,8 @@ def main() -> None:
                            reward_context=args.reward_context, progress=False, demo_data=args.data)
                 # the exploration noise is the Moto actor's: the imitation-only control samples no
                 # actions and SB3's SAC has its own actor, so the setting does not reach them
-                own = {k: v for k, v in sets.items() if not (k == "action_std" and algo in ("bc", "sb3-sac"))}
+                noiseless = RUNS[algo][0] in ("bc", "sb3-sac")
+                own = {k: v for k, v in sets.items() if not (k == "action_std" and noiseless)}
                 rep = train(load_config(TrainConfig, overrides={**run, **own}))
             reports.setdefault(algo, []).append(dict(rep, seed=seed))
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
@@ -121,7 +124,7 @@ def main() -> None:
                for a, reps in reports.items()}
     plot(reports, out / f"success_vs_frames_{args.frames}.png", args.task)
     # the Moto start policy's success (the sb3 baseline starts from scratch and has none)
-    pre = [r["pre_rl_success"] for a in ("ppo", "sac", "bc", "ppo-env") for r in reports.get(a, [])]
+    pre = [r["pre_rl_success"] for a, reps in reports.items() if RUNS[a][0] != "sb3-sac" for r in reps]
     if pre:
         print(f"RESULT pre_rl_success {np.mean(pre):.3f}")
     at_budget = {a: float(np.mean([r["evals"][-1]["success_rate"] for r in reps])) for a, reps in reports.items()}
@@ -143,7 +146,7 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
     """The success rate of the RL runs' own rollouts (sampled actions, the episodes the reward
     scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
     first and the last block. The evaluations above measure the deterministic policy instead."""
-    for algo in ("ppo", "sac", "ppo-env"):
+    for algo in [a for a, (train_algo, _) in RUNS.items() if train_algo in ("ppo", "sac")]:
         firsts, lasts, kept_rates = [], [], []
         for rep in reports.get(algo, []):
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
@@ -208,8 +211,9 @@ def plot(reports: dict, path: Path, task: str) -> None:
     for algo, reps in reports.items():
         frames = [e["frames"] for e in reps[0]["evals"]]
         succ = np.array([[e["success_rate"] for e in r["evals"]][:len(frames)] for r in reps])
-        kind = {"sb3-sac": "env reward", "ppo-env": "env reward", "bc": "imitation only, no reward"}.get(
-            algo, "MotoReward")
+        train_algo, reward = RUNS[algo]
+        kind = ("imitation only, no reward" if train_algo == "bc"
+                else "env reward" if reward == "env" else "MotoReward")
         label = f"{algo} ({kind}, {len(reps)} seeds)"
         ax.plot(frames, succ.mean(0), "o-", label=label)
         ax.fill_between(frames, succ.min(0), succ.max(0), alpha=0.2)
