@@ -24,6 +24,11 @@ score is compared on the very same episodes without the simulator.
 the policy folder holds, for the start policy and every ``--against`` policy; the cache file names
 carry it (``..._std0.1.npz``).
 
+``--context sliding`` scores the episodes the way ``--reward_context sliding`` pays RL (every pair
+with the W - 1 pairs before it as context, by MotoReward's own scorer) instead of the default
+chunked windows; only the prior's ``reward_score`` is scored, and the RESULT names end in
+``_sliding``. The per-window lines then cut the same pair spans as the chunked ones.
+
 ``--against P1,P2`` rolls other policies (for example RL-fine-tuned ones) out the same way, on the
 same seeds, and asks whether the prior prefers their motion to the start policy's: per policy, its
 sampled success rate, its mean return, and the AUC of its episodes against the start policy's
@@ -45,7 +50,7 @@ import torch
 import moto_rl.envs as E
 from moto_rl.policy import MotoPolicy
 from moto_rl.ranking import combine_scores, get_prior, score_trajectories
-from moto_rl.reward import REWARD_SCORES
+from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer
 
 
 def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):
@@ -74,10 +79,33 @@ def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int
     return out
 
 
-def span_scores(res, score: str, prior, lo: int = 0, hi: int | None = None) -> np.ndarray:
-    """Per episode, the score of its pairs ``lo:hi`` (all of them by default)."""
-    return np.array([float(combine_scores(r.conditional[lo:hi].mean(), r.unconditional[lo:hi].mean(),
-                                          score, prior.info.contrast_weight)) for r in res])
+def pair_rewards(frames: list[np.ndarray], prior, task: str, context: str) -> list[np.ndarray]:
+    """Per episode, MotoReward's raw value of every pair (the prior's ``reward_score``), computed by
+    the reward's own scorer with the given ``context``: exactly what RL is paid before normalising."""
+    scorer = MotionScorer(prior, score=prior.info.reward_score, context=context)
+    out = []
+    for f in frames:
+        keys = f[::prior.dt]
+        streams = scorer.streams(1, prior.instruction(task))
+        streams.reset(0, keys[0])
+        out.append(np.array([streams.step([0], [k])[0] for k in keys[1:]]))
+    return out
+
+
+def per_pair(frames: list[np.ndarray], prior, task: str, context: str) -> dict[str, list[np.ndarray]]:
+    """Per score, per episode, the per-pair values. ``chunked``: every score, from the ranker's
+    conditional and unconditional curves (the same windows); ``sliding``: the reward score only."""
+    if context == "sliding":
+        return {prior.info.reward_score: pair_rewards(frames, prior, task, context)}
+    res = score_trajectories(frames, task=task, model=prior, score="conditional")
+    return {s: [combine_scores(r.conditional, r.unconditional, s, prior.info.contrast_weight) for r in res]
+            for s in REWARD_SCORES}
+
+
+def span_scores(pairs: list[np.ndarray], lo: int = 0, hi: int | None = None) -> np.ndarray:
+    """Per episode, the mean per-pair value of its pairs ``lo:hi`` (all of them by default); scores
+    are linear in the log-likelihoods, so this is the score of the span."""
+    return np.array([float(p[lo:hi].mean()) for p in pairs])
 
 
 def save_examples(eps, path: Path, every: int = 25) -> None:
@@ -141,9 +169,12 @@ def main() -> None:
     ap.add_argument("--cache", default="", help="episode cache folder ('' = no cache)")
     ap.add_argument("--against", default="", help="comma-separated policies rolled out the same way and "
                     "compared with the start policy's successes")
+    ap.add_argument("--context", default="chunked", choices=CONTEXTS,
+                    help="MotoReward's windows (RL's --reward_context); 'sliding' scores only the reward score")
     ap.add_argument("--examples", default="", help="write a strip of a successful and a failed episode here "
                     "(and one per --against policy beside it, named <stem>_against<i>)")
     args = ap.parse_args()
+    suffix = "" if args.context == "chunked" else f"_{args.context}"  # RESULT names of a non-default context
     if args.action_std < 0:
         ap.error(f"--action-std must be >= 0 (0 = the policy's own std), got {args.action_std}")
     torch.set_num_threads(args.threads)
@@ -162,11 +193,12 @@ def main() -> None:
         save_examples(eps, Path(args.examples))
     for m in args.models.split(","):
         prior = get_prior(m)
-        res = score_trajectories([f for f, _ in eps], task=args.task, model=prior, score="conditional")
+        scored = per_pair([f for f, _ in eps], prior, args.task, args.context)
         pairs = args.steps // prior.dt
-        window, n = prior.gpt.config.sequence_length, len(res[0].conditional)
-        for score in REWARD_SCORES:
-            s = span_scores(res, score, prior)
+        rs = prior.info.reward_score
+        window, n = prior.gpt.config.sequence_length, len(scored[rs][0])
+        for score in scored:
+            s = span_scores(scored[score])
             a = auc(s[ok], s[~ok])
             means = {name: float(s[mask].mean() * pairs) if mask.any() else float("nan")
                      for name, mask in (("succeeded", ok), ("failed", ~ok))}
@@ -177,17 +209,15 @@ def main() -> None:
                 print(f"  per reward window ({window} pairs = {window * prior.dt} env steps): "
                       + "  ".join(f"steps {w * window * prior.dt}-{min((w + 1) * window, n) * prior.dt}: "
                                   f"AUC {auc(v[ok], v[~ok]):.2f}"
-                                  for w, v in enumerate(span_scores(res, score, prior, lo, lo + window)
+                                  for w, v in enumerate(span_scores(scored[score], lo, lo + window)
                                                         for lo in range(0, n, window))))
-                print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')} {a:.3f}")
-        def span(r, lo=0, hi=None):
-            return span_scores(r, prior.info.reward_score, prior, lo, hi)
-
-        s_ok = span(res)[ok]  # the start policy's successes, overall and per window, scored once
+                print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')}{suffix} {a:.3f}")
+        span = span_scores
+        s_ok = span(scored[rs])[ok]  # the start policy's successes, overall and per window, scored once
         windows = range(0, n, window)
-        s_ok_windows = [span(res, lo, lo + window)[ok] for lo in windows]
+        s_ok_windows = [span(scored[rs], lo, lo + window)[ok] for lo in windows]
         for i, (p, other) in enumerate(against.items()):
-            o_res = score_trajectories([f for f, _ in other], task=args.task, model=prior, score="conditional")
+            o_res = per_pair([f for f, _ in other], prior, args.task, args.context)[rs]
             o, o_ok = span(o_res), np.array([s for _, s in other])
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
@@ -196,7 +226,7 @@ def main() -> None:
                           f"{auc(span(o_res, lo, lo + window), s_win):.2f}"
                           for lo, s_win in zip(windows, s_ok_windows)]
             print("  per reward window, its episodes over the start policy's successes: " + "  ".join(per_window))
-            print(f"RESULT against{i}_over_start_success_auc {auc(o, s_ok):.3f}")
+            print(f"RESULT against{i}_over_start_success_auc{suffix} {auc(o, s_ok):.3f}")
             print(f"RESULT against{i}_sampled_success_rate {o_ok.mean():.3f}")
     print(f"RESULT sampled_success_rate {ok.mean():.3f}")
     print(f"minutes {(time.time() - t0) / 60:.1f}")
