@@ -12,6 +12,7 @@ from pathlib import Path
 
 ALGOS = ("ppo", "sac", "sb3-sac", "bc")
 REWARDS = ("moto", "env", "moto+success")
+REWARD_CAPS = ("none", "demos")
 PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
 STD_LR_HELP = ("learning rate of the action std (the policy's log_std); 0 = the policy's lr. At the "
@@ -129,6 +130,9 @@ class TrainConfig:
     max_steps: int = field(default=200, metadata={"help": "env steps per training episode"})
     success_bonus: float = field(default=1.0, metadata={"help": "reward per successful step with --reward moto+success"})
     reward_context: str = field(default="chunked", metadata={"help": "MotoReward windows: chunked (KV-cached, the ranker's) | sliding"})
+    reward_cap: str = field(default="none", metadata={"help": "none | demos: cap each pair's MotoReward at the "
+                                                             "demos' mean value for that pair position (a guard "
+                                                             "against reward hacking)"})
     eval_every: int = field(default=5000, metadata={"help": "env frames between evaluations"})
     eval_episodes: int = 10
     eval_seed: int = field(default=1000, metadata={"help": "env seed of the first evaluation episode"})
@@ -174,6 +178,11 @@ class TrainConfig:
 
         if self.reward_context not in CONTEXTS:
             raise ValueError(f"unknown reward_context {self.reward_context!r}; allowed: {list(CONTEXTS)}")
+        if self.reward_cap not in REWARD_CAPS:
+            raise ValueError(f"unknown reward_cap {self.reward_cap!r}; allowed: {list(REWARD_CAPS)}")
+        if self.reward_cap != "none" and (self.reward == "env" or self.algo in ("bc", "sb3-sac")):
+            raise ValueError(f"--reward_cap {self.reward_cap} caps MotoReward: it needs --reward moto or moto+success "
+                             f"and --algo ppo or sac (got --reward {self.reward} --algo {self.algo})")
         _ = self.imitation  # builds (and so validates) the imitation config from the bc_* fields
         self.ppo = _as_config(self.ppo, PPOConfig, "ppo")
         self.sac = _as_config(self.sac, SACConfig, "sac")

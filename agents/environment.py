@@ -31,7 +31,7 @@ class TrainEnv:
     """Holds the gymnasium chain (to read and restore its state) and the torchrl env on top."""
 
     def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0,
-                 context: str = "chunked"):
+                 context: str = "chunked", cap_reference=None):
         base = make(task, image_size=prior.info.image_size, camera=prior.info.camera,
                     max_episode_steps=max_steps)
         self.moto: MotoReward | None = None
@@ -39,6 +39,8 @@ class TrainEnv:
         if reward != "env":
             self.moto = MotoReward(base, model=prior, task=task, context=context,
                                    success_bonus=success_bonus if reward == "moto+success" else 0.0)
+            if cap_reference is not None:  # demos: no pair pays more than the demos earned there
+                self.moto.set_cap(self.moto.reference_scores(cap_reference))
             env = self.moto
         self.seeded = FrameSeededResets(env, seed, max_steps)
         self.torchrl = to_torchrl(self.seeded)

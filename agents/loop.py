@@ -81,8 +81,16 @@ class RLRun:
         seed_everything(cfg.seed)  # critics are initialised below; a resume overwrites them
         spec = get_task(cfg.task)
         self.instruction = policy.config.tasks.get(spec.name) or spec.instruction
+        cap_reference = None
+        if cfg.reward_cap == "demos":
+            from moto_rl.training.policy_train import select_demos
+
+            cap_reference = clips.episodes if clips is not None else select_demos(cfg.demo_data, spec.name,
+                                                                                  "expert", cfg.demos)
         self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus,
-                            cfg.reward_context)
+                            cfg.reward_context, cap_reference)
+        if self.env.moto is not None and self.env.moto.cap is not None:
+            logger.info("MotoReward capped at the demos' per-pair values: %s", np.round(self.env.moto.cap, 3).tolist())
         tenv = self.env.torchrl
         state_dim = tenv.observation_spec["observation"].shape[-1]
         if cfg.action_std:

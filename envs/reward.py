@@ -2,7 +2,7 @@
 
 Reward at env step t (``dt`` = the prior's frame step, 8 for ``moto-metaworld``)::
 
-    r_t = moto_weight * norm(raw_n) * [t completes pair n]  +  env_weight * r_env_t
+    r_t = moto_weight * norm(cap_n(raw_n)) * [t completes pair n]  +  env_weight * r_env_t
           + success_bonus * info["success"]
 
 ``raw_n`` is defined in :mod:`moto_rl.reward`: the mean log-likelihood of pair n's 8 tokens,
@@ -16,6 +16,12 @@ steps; ``spread="lagged"`` pays ``norm(raw_n) / dt`` at each of the ``dt`` steps
 scored. A NaN or inf log-likelihood is never passed on: it is counted
 (``wrapper.nonfinite_count``), logged, and its Moto term is 0 (the neutral normalised value).
 ``info["moto_log_prob"]`` carries ``raw_n`` on the steps that score a pair.
+
+``cap_n`` is the identity unless :meth:`set_cap` gave per-position levels ``c``: then
+``cap_n(raw) = min(raw, c[min(n, len(c)) - 1])``, so no pair earns more than the reference
+(demonstrations, :meth:`reference_scores`) earned at that point of their episodes. A guard against
+reward hacking: motion the prior likes *more* than the demonstrations' buys nothing, so the return
+can only grow where the policy's motion falls short of the demonstrations'.
 """
 from __future__ import annotations
 
@@ -74,6 +80,7 @@ class _MotoRewardCore:
         self.nonfinite_count = 0
         self.dt = self.prior.dt
         self.streams = self.scorer.streams(n_envs, self.instruction)
+        self.cap: np.ndarray | None = None
         size = self.prior.info.image_size
         self._frame_shape = (size, size, 3)
 
@@ -87,6 +94,31 @@ class _MotoRewardCore:
                              f"{self._frame_shape} (make the env with image_size={self._frame_shape[0]}, "
                              f"camera={self.prior.info.camera!r})")
         return arr
+
+    def reference_scores(self, episodes) -> np.ndarray:
+        """Per pair position, the mean raw value this reward's scorer gives the reference episodes
+        (``Episode`` objects or uint8 (T, H, W, 3) arrays of every env step); see
+        :meth:`moto_rl.reward.MotionScorer.reference_scores`."""
+        return self.scorer.reference_scores(episodes, self.instruction)
+
+    def set_cap(self, cap) -> None:
+        """Cap pair ``n``'s raw value at ``cap[n - 1]`` (the last entry for later pairs); ``None``
+        removes the cap. See the module docstring."""
+        if cap is None:
+            self.cap = None
+            return
+        arr = np.asarray(cap, dtype=np.float64)
+        if arr.ndim != 1 or len(arr) == 0 or not np.all(np.isfinite(arr)):
+            raise ValueError(f"cap must be a non-empty 1-D array of finite values (one per pair position), "
+                             f"got shape {arr.shape} with {int((~np.isfinite(arr)).sum())} non-finite value(s)")
+        self.cap = arr
+
+    def _capped(self, raw: np.ndarray, pair_numbers: list[int]) -> np.ndarray:
+        """raw (k,) of pairs numbered ``pair_numbers`` (1 = an episode's first pair) -> capped."""
+        if self.cap is None:
+            return raw
+        idx = np.minimum(np.asarray(pair_numbers), len(self.cap)) - 1
+        return np.minimum(raw, self.cap[idx])  # NaN stays NaN: _normalise counts it
 
     def _normalise(self, raw: np.ndarray) -> np.ndarray:
         """raw (B,) -> normalised Moto terms (B,); non-finite values are counted and become 0."""
@@ -179,7 +211,7 @@ class MotoReward(gym.Wrapper, gym.utils.RecordConstructorArgs, _MotoRewardCore):
             raw = self._score([0], [self._check_frame(_frame_from(self.env, obs), "step()")])
             info = dict(info)
             info["moto_log_prob"] = float(raw[0])
-            scored = float(self._normalise(raw)[0])
+            scored = float(self._normalise(self._capped(raw, [h.t // self.dt]))[0])
         reward = self._mix(self._moto_term(h, scored), float(env_reward), bool(info.get("success", False)))
         return obs, reward, terminated, truncated, info
 
@@ -252,7 +284,7 @@ class MotoRewardVector(gym.vector.VectorWrapper, _MotoRewardCore):
                         last_frames[i] = self._check_frame(fo["pixels"] if isinstance(fo, dict) else fo,
                                                            "final_obs")
             raw = self._score(due, [last_frames[i] for i in due])
-            norm = self._normalise(raw)
+            norm = self._normalise(self._capped(raw, [self._hists[i].t // self.dt for i in due]))
             for k, i in enumerate(due):
                 scored[i] = float(norm[k])
                 raw_all[i] = raw[k]

@@ -84,6 +84,36 @@ class MotionScorer:
         """Per-env scoring state for ``n_envs`` episodes under one instruction."""
         return EpisodeStreams(self, n_envs, instruction)
 
+    def episode_scores(self, key_frames: np.ndarray, instruction: str) -> np.ndarray:
+        """The raw value of every pair of one episode given as its key frames (K, H, W, 3), ``dt``
+        env steps apart: exactly what a reward with this scorer pays pair by pair. (K - 1,)"""
+        streams = self.streams(1, instruction)
+        streams.reset(0, key_frames[0])
+        return np.array([streams.step([0], [k])[0] for k in key_frames[1:]], dtype=np.float64)
+
+    def reference_scores(self, episodes, instruction: str) -> np.ndarray:
+        """Per pair position, the mean raw value over reference episodes (demonstrations): the
+        level of a reward cap (``MotoReward.set_cap``). ``episodes``: :class:`~moto_rl.data.Episode`
+        objects (their key frames are the frames whose ``frame_index`` is a multiple of the prior's
+        ``dt``) or uint8 arrays (T, H, W, 3) of every env step. An episode shorter than the longest
+        keeps its last pair's value for the positions after its end. (P,)"""
+        dt = self.prior.dt
+        curves = []
+        for ep in episodes:
+            if isinstance(ep, np.ndarray):
+                keys = ep[::dt]
+            else:
+                keys = ep.frames[np.asarray(ep.frame_index) % dt == 0]
+            if len(keys) < 2:
+                raise ValueError(f"a reference episode has {len(keys)} key frame(s) {dt} env steps apart; "
+                                 f"it needs at least 2")
+            curves.append(self.episode_scores(keys, instruction))
+        if not curves:
+            raise ValueError("reference_scores needs at least one episode")
+        n = max(len(c) for c in curves)
+        padded = np.stack([np.concatenate([c, np.full(n - len(c), c[-1])]) for c in curves])
+        return padded.mean(0)
+
     @torch.no_grad()
     def tokenize_pairs(self, frames_a: np.ndarray, frames_b: np.ndarray) -> torch.Tensor:
         return self.prior.tokenizer.tokenize(frames_a, frames_b)  # (B, 8)

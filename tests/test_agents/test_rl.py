@@ -2,6 +2,7 @@
 the CLI, and bad flags. Everything runs on a tiny random prior at 32 px, a few dozen frames."""
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -102,6 +103,26 @@ def test_pure_rl_and_env_reward(assets, tmp_path):
     report = run(config(assets, tmp_path / "pure", "ppo", frames=16, reward="env",
                         bc_weight=0, bc_final=0, motion_weight=0))
     assert "loss_imitation" not in report["train"][-1]
+
+
+def test_reward_cap_from_the_demos(assets, tmp_path, caplog):
+    """--reward_cap demos: the run's MotoReward is capped at the demos' own per-pair values."""
+    import logging
+
+    from moto_rl.agents.loop import RLRun
+    from moto_rl.agents.train import demo_clips
+    from moto_rl.prior import MotoPrior
+
+    cfg = config(assets, tmp_path / "cap", "ppo", reward_cap="demos")
+    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
+    with caplog.at_level(logging.INFO, logger="moto_rl.agents.loop"):
+        run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    moto = run_.env.moto
+    np.testing.assert_allclose(moto.cap, moto.reference_scores(demo_clips(cfg, policy, prior).episodes))
+    assert "capped at the demos" in caplog.text
+    run_.env.close()
+    report = run(cfg)
+    assert report["frames"] == 32
 
 
 def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
@@ -218,6 +239,8 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--bc-weight", "-1"], "bc weight must be >= 0"),
     (["--eval_every", "1500"], "multiple of the ppo frames_per_batch"),
     (["--reward-context", "tumbling"], "unknown reward_context 'tumbling'"),
+    (["--reward-cap", "expert"], "unknown reward_cap 'expert'; allowed: ['none', 'demos']"),
+    (["--reward", "env", "--reward-cap", "demos"], "--reward_cap demos caps MotoReward"),
     (["--precision", "fp16"], "unknown precision 'fp16'; allowed: ['fp32', 'bf16']"),
     (["--algo", "bc", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"], "--algo bc trains on"),
     (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),

@@ -62,3 +62,29 @@ def test_streams_score_envs_at_different_phases_in_one_pass():
     np.testing.assert_allclose(got[1], alone.step([0], [keys[1]])[0], atol=1e-5)
     with pytest.raises(ValueError, match="unknown context"):
         MotionScorer(prior, context="tumbling")
+
+
+def test_reference_scores_are_the_per_position_mean_of_the_episodes_curves():
+    """Arrays are every env step (key frames every dt); Episodes pick their key frames by
+    frame_index; a shorter episode keeps its last pair's value after its end."""
+    from moto_rl.data import Episode
+
+    prior = tiny_prior(dt=2, steps=3)
+    scorer = MotionScorer(prior, score="conditional")
+    rng = np.random.default_rng(3)
+    long = rng.integers(0, 255, (11, SIZE, SIZE, 3), dtype=np.uint8)  # 11 steps: 6 key frames, 5 pairs
+    short = rng.integers(0, 255, (7, SIZE, SIZE, 3), dtype=np.uint8)  # 4 key frames, 3 pairs
+    instr = "open the drawer"
+    c_long, c_short = scorer.episode_scores(long[::2], instr), scorer.episode_scores(short[::2], instr)
+    assert c_long.shape == (5,) and c_short.shape == (3,)
+    want = (c_long + np.concatenate([c_short, [c_short[-1]] * 2])) / 2
+    np.testing.assert_allclose(scorer.reference_scores([long, short], instr), want)
+    # the same long episode stored every step, as the data format keeps it: frame_index picks K_n
+    ep = Episode(frames=long, frame_index=np.arange(11, dtype=np.int32), actions=np.zeros((10, 4), np.float32),
+                 rewards=np.zeros(10, np.float32), successes=np.zeros(10, bool), states=np.zeros((11, 3), np.float32),
+                 meta={"task": "reach"})
+    np.testing.assert_allclose(scorer.reference_scores([ep], instr), c_long)
+    with pytest.raises(ValueError, match="at least 2"):
+        scorer.reference_scores([long[:2]], instr)
+    with pytest.raises(ValueError, match="at least one episode"):
+        scorer.reference_scores([], instr)

@@ -166,3 +166,59 @@ def test_torchrl_gymwrapper_accepts_it(prior):
 
     env = E.to_torchrl(E.MotoReward(make(max_episode_steps=8), model=prior))
     check_env_specs(env)
+
+
+def _raw_and_rewards(env, seed=4, steps=12):
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    raws, rewards = [], []
+    for _ in range(steps):
+        _, r, _, _, info = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+        if "moto_log_prob" in info:
+            raws.append(info["moto_log_prob"])
+            rewards.append(r)
+    return np.array(raws), np.array(rewards)
+
+
+def test_cap_limits_each_pair_to_its_reference_level(prior):
+    env = E.MotoReward(make(), model=prior, normalize="none")
+    raws, rewards = _raw_and_rewards(env)  # 6 pairs
+    np.testing.assert_allclose(rewards, raws)
+    cap = raws[:4] - np.array([0.5, -0.5, 0.5, -0.5])  # below, above, below, above the raw value
+    env.set_cap(cap)
+    raws_c, rewards_c = _raw_and_rewards(env)
+    np.testing.assert_allclose(raws_c, raws)  # info keeps the uncapped value
+    want = np.minimum(raws, np.concatenate([cap, [cap[-1]] * 2]))  # pairs past the cap's end: its last level
+    np.testing.assert_allclose(rewards_c, want)
+    assert (rewards_c < raws - 0.1).sum() >= 2  # it does cap
+    env.set_cap(None)
+    np.testing.assert_allclose(_raw_and_rewards(env)[1], raws)
+
+
+def test_reference_cap_from_the_same_episode_changes_nothing_and_vector_twin_agrees(prior):
+    env = E.MotoReward(make(), model=prior, normalize="none")
+    obs, _ = env.reset(seed=5)
+    frames = [obs["pixels"]]
+    for _ in range(12):
+        obs, *_ = env.step(np.full(4, 0.3, np.float32))
+        frames.append(obs["pixels"])
+    cap = env.reference_scores([np.stack(frames)])
+    assert cap.shape == (6,)
+    env.set_cap(cap - 0.2)
+    env.reset(seed=5)
+    capped = [env.step(np.full(4, 0.3, np.float32))[1] for _ in range(12)]
+    np.testing.assert_allclose(capped[1::2], cap - 0.2, atol=1e-6)
+    venv = E.MotoRewardVector(E.make_vec("reach", 2, seed=5, image_size=SIZE, max_episode_steps=12),
+                              model=prior, normalize="none")
+    venv.set_cap(cap - 0.2)
+    venv.reset(seed=[5, 5])
+    vec = [venv.step(np.full((2, 4), 0.3, np.float32))[1] for _ in range(12)]
+    np.testing.assert_allclose(np.array(vec)[:, 0], capped, atol=1e-6)
+
+
+@pytest.mark.parametrize("cap,message", [([], "non-empty 1-D"), ([[0.1, 0.2]], "non-empty 1-D"),
+                                         ([0.1, float("nan")], "1 non-finite")])
+def test_bad_caps_are_refused(prior, cap, message):
+    env = E.MotoReward(make(), model=prior)
+    with pytest.raises(ValueError, match=message):
+        env.set_cap(cap)
