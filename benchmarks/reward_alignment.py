@@ -29,6 +29,10 @@ with the W - 1 pairs before it as context, by MotoReward's own scorer) instead o
 chunked windows; only the prior's ``reward_score`` is scored, and the RESULT names end in
 ``_sliding``. The per-window lines then cut the same pair spans as the chunked ones.
 
+``--window W`` scores with MotoReward windows of W pairs instead of the GPT's ``sequence_length``
+(``--window 1``: every pair is judged from the key frame just before it, the state it starts
+from, with no earlier pairs); the reward score only, RESULT names end in ``_w<W>``.
+
 ``--against P1,P2`` rolls other policies (for example RL-fine-tuned ones) out the same way, on the
 same seeds, and asks whether the prior prefers their motion to the start policy's: per policy, its
 sampled success rate, its mean return, and the AUC of its episodes against the start policy's
@@ -79,10 +83,12 @@ def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int
     return out
 
 
-def pair_rewards(frames: list[np.ndarray], prior, task: str, context: str) -> list[np.ndarray]:
+def pair_rewards(frames: list[np.ndarray], prior, task: str, context: str,
+                 window: int | None = None) -> list[np.ndarray]:
     """Per episode, MotoReward's raw value of every pair (the prior's ``reward_score``), computed by
-    the reward's own scorer with the given ``context``: exactly what RL is paid before normalising."""
-    scorer = MotionScorer(prior, score=prior.info.reward_score, context=context)
+    the reward's own scorer with the given ``context`` and ``window``: exactly what RL is paid
+    before normalising."""
+    scorer = MotionScorer(prior, score=prior.info.reward_score, context=context, window=window)
     out = []
     for f in frames:
         keys = f[::prior.dt]
@@ -92,11 +98,13 @@ def pair_rewards(frames: list[np.ndarray], prior, task: str, context: str) -> li
     return out
 
 
-def per_pair(frames: list[np.ndarray], prior, task: str, context: str) -> dict[str, list[np.ndarray]]:
-    """Per score, per episode, the per-pair values. ``chunked``: every score, from the ranker's
-    conditional and unconditional curves (the same windows); ``sliding``: the reward score only."""
-    if context == "sliding":
-        return {prior.info.reward_score: pair_rewards(frames, prior, task, context)}
+def per_pair(frames: list[np.ndarray], prior, task: str, context: str,
+             window: int | None = None) -> dict[str, list[np.ndarray]]:
+    """Per score, per episode, the per-pair values. ``chunked`` with the GPT's own window: every
+    score, from the ranker's conditional and unconditional curves (the same windows); otherwise
+    (``sliding``, or another ``window``): the reward score only, from MotoReward's scorer."""
+    if context == "sliding" or window:
+        return {prior.info.reward_score: pair_rewards(frames, prior, task, context, window)}
     res = score_trajectories(frames, task=task, model=prior, score="conditional")
     return {s: [combine_scores(r.conditional, r.unconditional, s, prior.info.contrast_weight) for r in res]
             for s in REWARD_SCORES}
@@ -171,10 +179,14 @@ def main() -> None:
                     "compared with the start policy's successes")
     ap.add_argument("--context", default="chunked", choices=CONTEXTS,
                     help="MotoReward's windows (RL's --reward_context); 'sliding' scores only the reward score")
+    ap.add_argument("--window", type=int, default=0,
+                    help="pairs per MotoReward window (1 = each pair judged from the frame just before it); "
+                         "0 = the GPT's sequence_length")
     ap.add_argument("--examples", default="", help="write a strip of a successful and a failed episode here "
                     "(and one per --against policy beside it, named <stem>_against<i>)")
     args = ap.parse_args()
-    suffix = "" if args.context == "chunked" else f"_{args.context}"  # RESULT names of a non-default context
+    # RESULT names of a non-default context or window
+    suffix = ("" if args.context == "chunked" else f"_{args.context}") + (f"_w{args.window}" if args.window else "")
     if args.action_std < 0:
         ap.error(f"--action-std must be >= 0 (0 = the policy's own std), got {args.action_std}")
     torch.set_num_threads(args.threads)
@@ -193,7 +205,7 @@ def main() -> None:
         save_examples(eps, Path(args.examples))
     for m in args.models.split(","):
         prior = get_prior(m)
-        scored = per_pair([f for f, _ in eps], prior, args.task, args.context)
+        scored = per_pair([f for f, _ in eps], prior, args.task, args.context, args.window)
         pairs = args.steps // prior.dt
         rs = prior.info.reward_score
         window, n = prior.gpt.config.sequence_length, len(scored[rs][0])
@@ -217,7 +229,7 @@ def main() -> None:
         windows = range(0, n, window)
         s_ok_windows = [span(scored[rs], lo, lo + window)[ok] for lo in windows]
         for i, (p, other) in enumerate(against.items()):
-            o_res = per_pair([f for f, _ in other], prior, args.task, args.context)[rs]
+            o_res = per_pair([f for f, _ in other], prior, args.task, args.context, args.window)[rs]
             o, o_ok = span(o_res), np.array([s for _, s in other])
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
