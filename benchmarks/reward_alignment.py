@@ -33,6 +33,11 @@ chunked windows; only the prior's ``reward_score`` is scored, and the RESULT nam
 (``--window 1``: every pair is judged from the key frame just before it, the state it starts
 from, with no earlier pairs); the reward score only, RESULT names end in ``_w<W>``.
 
+``--cap-demos DIR --cap-n N`` caps every pair's value at the mean value of the task's first N expert
+demos in DIR for that pair position, as ``moto-rl train --reward_cap demos`` does (the reward score
+only; RESULT names end in ``_cap``): does the cap keep success apart, and does it take away what a
+hacking policy gained?
+
 ``--against P1,P2`` rolls other policies (for example RL-fine-tuned ones) out the same way, on the
 same seeds, and asks whether the prior prefers their motion to the start policy's: per policy, its
 sampled success rate, its mean return, and the AUC of its episodes against the start policy's
@@ -98,11 +103,16 @@ def pair_rewards(frames: list[np.ndarray], prior, task: str, context: str,
     return out
 
 
-def per_pair(frames: list[np.ndarray], prior, task: str, context: str,
-             window: int | None = None) -> dict[str, list[np.ndarray]]:
+def per_pair(frames: list[np.ndarray], prior, task: str, context: str, window: int | None = None,
+             cap: np.ndarray | None = None) -> dict[str, list[np.ndarray]]:
     """Per score, per episode, the per-pair values. ``chunked`` with the GPT's own window: every
     score, from the ranker's conditional and unconditional curves (the same windows); otherwise
-    (``sliding``, or another ``window``): the reward score only, from MotoReward's scorer."""
+    (``sliding``, another ``window``, or a ``cap``): the reward score only, from MotoReward's
+    scorer, each pair capped at ``cap`` for its position (as ``MotoReward.set_cap``)."""
+    if cap is not None:
+        raw = per_pair(frames, prior, task, context, window)[prior.info.reward_score]
+        return {prior.info.reward_score: [np.minimum(r, cap[np.minimum(np.arange(len(r)), len(cap) - 1)])
+                                          for r in raw]}
     if context == "sliding" or window:
         return {prior.info.reward_score: pair_rewards(frames, prior, task, context, window)}
     res = score_trajectories(frames, task=task, model=prior, score="conditional")
@@ -182,11 +192,15 @@ def main() -> None:
     ap.add_argument("--window", type=int, default=0,
                     help="pairs per MotoReward window (1 = each pair judged from the frame just before it); "
                          "0 = the GPT's sequence_length")
+    ap.add_argument("--cap-demos", default="", help="demo folder: cap every pair at these demos' mean value "
+                    "for its position, as `moto-rl train --reward_cap demos` does ('' = no cap)")
+    ap.add_argument("--cap-n", type=int, default=10, help="how many demos the cap is computed from (train's --demos)")
     ap.add_argument("--examples", default="", help="write a strip of a successful and a failed episode here "
                     "(and one per --against policy beside it, named <stem>_against<i>)")
     args = ap.parse_args()
     # RESULT names of a non-default context or window
-    suffix = ("" if args.context == "chunked" else f"_{args.context}") + (f"_w{args.window}" if args.window else "")
+    suffix = (("" if args.context == "chunked" else f"_{args.context}") + (f"_w{args.window}" if args.window else "")
+              + ("_cap" if args.cap_demos else ""))
     if args.action_std < 0:
         ap.error(f"--action-std must be >= 0 (0 = the policy's own std), got {args.action_std}")
     torch.set_num_threads(args.threads)
@@ -205,7 +219,16 @@ def main() -> None:
         save_examples(eps, Path(args.examples))
     for m in args.models.split(","):
         prior = get_prior(m)
-        scored = per_pair([f for f, _ in eps], prior, args.task, args.context, args.window)
+        cap = None
+        if args.cap_demos:  # the levels `moto-rl train --reward_cap demos` computes from its demos
+            from moto_rl.training.policy_train import select_demos
+
+            scorer = MotionScorer(prior, score=prior.info.reward_score, context=args.context,
+                                  window=args.window or None)
+            cap = scorer.reference_scores(select_demos(args.cap_demos, args.task, "expert", args.cap_n),
+                                          prior.instruction(args.task))
+            print(f"{m}: cap per pair position from {args.cap_n} demos: {np.round(cap, 3).tolist()}")
+        scored = per_pair([f for f, _ in eps], prior, args.task, args.context, args.window, cap)
         pairs = args.steps // prior.dt
         rs = prior.info.reward_score
         window, n = prior.gpt.config.sequence_length, len(scored[rs][0])
@@ -229,7 +252,7 @@ def main() -> None:
         windows = range(0, n, window)
         s_ok_windows = [span(scored[rs], lo, lo + window)[ok] for lo in windows]
         for i, (p, other) in enumerate(against.items()):
-            o_res = per_pair([f for f, _ in other], prior, args.task, args.context, args.window)[rs]
+            o_res = per_pair([f for f, _ in other], prior, args.task, args.context, args.window, cap)[rs]
             o, o_ok = span(o_res), np.array([s for _, s in other])
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
