@@ -94,13 +94,7 @@ def pair_rewards(frames: list[np.ndarray], prior, task: str, context: str,
     the reward's own scorer with the given ``context`` and ``window``: exactly what RL is paid
     before normalising."""
     scorer = MotionScorer(prior, score=prior.info.reward_score, context=context, window=window)
-    out = []
-    for f in frames:
-        keys = f[::prior.dt]
-        streams = scorer.streams(1, prior.instruction(task))
-        streams.reset(0, keys[0])
-        out.append(np.array([streams.step([0], [k])[0] for k in keys[1:]]))
-    return out
+    return [scorer.episode_scores(f[::prior.dt], prior.instruction(task)) for f in frames]
 
 
 def per_pair(frames: list[np.ndarray], prior, task: str, context: str, window: int | None = None,
