@@ -3,6 +3,7 @@
 algo: ppo
 reward: moto
 reward_context: chunked   # MotoReward windows: chunked (KV-cached, the ranker's) | sliding
+reward_cap: none          # none | demos: no pair of MotoReward pays more than the demos earned there
 frames: 50000
 max_steps: 125   # about the expert's episode (drawer-open: 102-108 env steps) + 15%: the prior never saw
                  # motion long after success, and over 200 steps its return stops telling success apart
