@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ALGOS = ("ppo", "sac", "sb3-sac", "bc")
-REWARDS = ("moto", "env", "moto+success")
+REWARDS = ("moto", "env", "moto+success", "none")
+MOTO_REWARDS = ("moto", "moto+success")  # the rewards MotoReward computes
 REWARD_CAPS = ("none", "demos")
 PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
@@ -123,7 +124,8 @@ class SACConfig(OptimConfig):
 class TrainConfig:
     task: str = field(default="drawer-open", metadata={"help": "Meta-World or dm_control task"})
     algo: str = field(default="ppo", metadata={"help": "ppo | sac | sb3-sac | bc (imitation-only control)"})
-    reward: str = field(default="moto", metadata={"help": "moto | env | moto+success"})
+    reward: str = field(default="moto", metadata={"help": "moto | env | moto+success | none (a control: every "
+                                                         "reward 0, so PPO's updates carry no signal)"})
     policy: str = field(default="", metadata={"help": "co-fine-tuned policy folder; empty = fine-tune one first (OUT/policy)"})
     prior: str = field(default="moto-metaworld", metadata={"help": "prior name or folder (reward and fine-tuning)"})
     frames: int = field(default=50_000, metadata={"help": "env frames of RL"})
@@ -180,7 +182,7 @@ class TrainConfig:
             raise ValueError(f"unknown reward_context {self.reward_context!r}; allowed: {list(CONTEXTS)}")
         if self.reward_cap not in REWARD_CAPS:
             raise ValueError(f"unknown reward_cap {self.reward_cap!r}; allowed: {list(REWARD_CAPS)}")
-        if self.reward_cap != "none" and (self.reward == "env" or self.algo in ("bc", "sb3-sac")):
+        if self.reward_cap != "none" and (self.reward not in MOTO_REWARDS or self.algo in ("bc", "sb3-sac")):
             raise ValueError(f"--reward_cap {self.reward_cap} caps MotoReward: it needs --reward moto or moto+success "
                              f"and --algo ppo or sac (got --reward {self.reward} --algo {self.algo})")
         _ = self.imitation  # builds (and so validates) the imitation config from the bc_* fields
@@ -241,7 +243,7 @@ def uses_prior(cfg: TrainConfig) -> bool:
     """Whether the run depends on the prior: MotoReward, or co-fine-tuning the start policy from it."""
     if cfg.algo == "sb3-sac":
         return False
-    return (cfg.reward != "env" and cfg.algo != "bc") or not cfg.policy
+    return (cfg.reward in MOTO_REWARDS and cfg.algo != "bc") or not cfg.policy
 
 
 def prior_sha256(name_or_path: str) -> str:

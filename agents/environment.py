@@ -36,7 +36,9 @@ class TrainEnv:
                     max_episode_steps=max_steps)
         self.moto: MotoReward | None = None
         env: gym.Env = base
-        if reward != "env":
+        if reward == "none":  # the no-signal control: PPO's updates with every reward 0
+            env = gym.wrappers.TransformReward(base, lambda r: 0.0)
+        elif reward != "env":
             self.moto = MotoReward(base, model=prior, task=task, context=context,
                                    success_bonus=success_bonus if reward == "moto+success" else 0.0)
             if cap_reference is not None:  # demos: no pair pays more than the demos earned there

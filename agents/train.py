@@ -11,7 +11,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from moto_rl.agents.config import TrainConfig
+from moto_rl.agents.config import MOTO_REWARDS, TrainConfig
 from moto_rl.agents.report import add_fresh_eval
 from moto_rl.envs.collect import ensure_demos
 from moto_rl.envs.registry import get_task
@@ -59,7 +59,7 @@ def horizon_warning(max_steps: int, reward: str, demo_lengths: list[int]) -> str
     if max_steps < longest:
         return (f"max_steps {max_steps} is shorter than the longest expert demo ({longest} env steps): "
                 f"the policy may not have time to succeed")
-    if reward != "env" and max_steps > 1.5 * longest:
+    if reward in MOTO_REWARDS and max_steps > 1.5 * longest:
         return (f"max_steps {max_steps} is more than 1.5x the longest expert demo ({longest} env steps): "
                 f"MotoReward scores the motion after success, which the prior never saw, and its return "
                 f"then hardly tells successes from failures; about {round(1.15 * longest)} fits this task")

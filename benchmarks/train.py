@@ -12,7 +12,11 @@ frame budget, evaluation cadence and seeds:
               the reward's doing (add it with ``--algos ppo,sac,sb3-sac,bc``);
 * ``ppo-env`` the reward's upper bound: PPO + imitation exactly as ``ppo``, rewarded by the env's
               dense reward instead of MotoReward (``moto-rl train --algo ppo --reward env``), so
-              that a gap between it and ``ppo`` is the reward's, not the RL's.
+              that a gap between it and ``ppo`` is the reward's, not the RL's;
+* ``ppo-zero`` the no-signal control: PPO + imitation exactly as ``ppo`` with every reward 0
+              (``moto-rl train --reward none``): what PPO's updates do to the policy when the
+              reward says nothing, so that ``ppo`` below it means MotoReward misleads, level with
+              it that MotoReward carries no usable signal.
 
 The pre-RL success is the starting policy's evaluation (first eval of the PPO runs). Runs resume
 when the benchmark is restarted (``moto-rl train --resume true``), finished ones are skipped. Ends
@@ -48,10 +52,10 @@ from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 
 NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only",
-         "ppo-env": "ppo_env"}
+         "ppo-env": "ppo_env", "ppo-zero": "ppo_zero"}
 # what each benchmark algo runs as: (moto-rl train --algo, --reward)
 RUNS = {"ppo": ("ppo", "moto"), "sac": ("sac", "moto"), "sb3-sac": ("sb3-sac", "env"), "bc": ("bc", "moto"),
-        "ppo-env": ("ppo", "env")}
+        "ppo-env": ("ppo", "env"), "ppo-zero": ("ppo", "none")}
 
 
 def main() -> None:
@@ -213,7 +217,7 @@ def plot(reports: dict, path: Path, task: str) -> None:
         succ = np.array([[e["success_rate"] for e in r["evals"]][:len(frames)] for r in reps])
         train_algo, reward = RUNS[algo]
         kind = ("imitation only, no reward" if train_algo == "bc"
-                else "env reward" if reward == "env" else "MotoReward")
+                else "env reward" if reward == "env" else "reward 0" if reward == "none" else "MotoReward")
         label = f"{algo} ({kind}, {len(reps)} seeds)"
         ax.plot(frames, succ.mean(0), "o-", label=label)
         ax.fill_between(frames, succ.min(0), succ.max(0), alpha=0.2)

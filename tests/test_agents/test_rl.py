@@ -105,6 +105,16 @@ def test_pure_rl_and_env_reward(assets, tmp_path):
     assert "loss_imitation" not in report["train"][-1]
 
 
+def test_zero_reward_control_pays_nothing_but_still_updates(assets, tmp_path):
+    """--reward none: PPO + imitation with every reward 0 (the no-signal control); the imitation
+    term still trains the policy."""
+    report = run(config(assets, tmp_path / "zero", "ppo", reward="none"))
+    rows = report["train"]
+    assert rows and all(r["reward_mean"] == 0.0 and r["reward_std"] == 0.0 for r in rows)
+    assert all(np.isfinite(r["loss_imitation"]) for r in rows)
+    assert report["reward"] == "none"
+
+
 def test_reward_cap_from_the_demos(assets, tmp_path, caplog):
     """--reward_cap demos: the run's MotoReward is capped at the demos' own per-pair values."""
     import logging
@@ -241,6 +251,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--reward-context", "tumbling"], "unknown reward_context 'tumbling'"),
     (["--reward-cap", "expert"], "unknown reward_cap 'expert'; allowed: ['none', 'demos']"),
     (["--reward", "env", "--reward-cap", "demos"], "--reward_cap demos caps MotoReward"),
+    (["--reward", "none", "--reward-cap", "demos"], "--reward_cap demos caps MotoReward"),
     (["--precision", "fp16"], "unknown precision 'fp16'; allowed: ['fp32', 'bf16']"),
     (["--algo", "bc", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"], "--algo bc trains on"),
     (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),
