@@ -195,6 +195,8 @@ def main() -> None:
     # RESULT names of a non-default context or window
     suffix = (("" if args.context == "chunked" else f"_{args.context}") + (f"_w{args.window}" if args.window else "")
               + ("_cap" if args.cap_demos else ""))
+    if args.window < 0:
+        ap.error(f"--window must be >= 1 (or 0 = the GPT's sequence_length), got {args.window}")
     if args.action_std < 0:
         ap.error(f"--action-std must be >= 0 (0 = the policy's own std), got {args.action_std}")
     torch.set_num_threads(args.threads)
@@ -241,18 +243,17 @@ def main() -> None:
                                   for w, v in enumerate(span_scores(scored[score], lo, lo + window)
                                                         for lo in range(0, n, window))))
                 print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')}{suffix} {a:.3f}")
-        span = span_scores
-        s_ok = span(scored[rs])[ok]  # the start policy's successes, overall and per window, scored once
+        s_ok = span_scores(scored[rs])[ok]  # the start policy's successes, overall and per window, scored once
         windows = range(0, n, window)
-        s_ok_windows = [span(scored[rs], lo, lo + window)[ok] for lo in windows]
+        s_ok_windows = [span_scores(scored[rs], lo, lo + window)[ok] for lo in windows]
         for i, (p, other) in enumerate(against.items()):
             o_res = per_pair([f for f, _ in other], prior, args.task, args.context, args.window, cap)[rs]
-            o, o_ok = span(o_res), np.array([s for _, s in other])
+            o, o_ok = span_scores(o_res), np.array([s for _, s in other])
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
                   f"(its failed episodes only: {auc(o[~o_ok], s_ok):.3f})")
             per_window = [f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}: AUC "
-                          f"{auc(span(o_res, lo, lo + window), s_win):.2f}"
+                          f"{auc(span_scores(o_res, lo, lo + window), s_win):.2f}"
                           for lo, s_win in zip(windows, s_ok_windows)]
             print("  per reward window, its episodes over the start policy's successes: " + "  ".join(per_window))
             print(f"RESULT against{i}_over_start_success_auc{suffix} {auc(o, s_ok):.3f}")
