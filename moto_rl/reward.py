@@ -103,7 +103,13 @@ class MotionScorer:
             if isinstance(ep, np.ndarray):
                 keys = ep[::dt]
             else:
-                keys = ep.frames[np.asarray(ep.frame_index) % dt == 0]
+                index = np.asarray(ep.frame_index)
+                at = np.flatnonzero(index % dt == 0)
+                if len(at) and (index[at[0]] != 0 or np.any(np.diff(index[at]) != dt)):
+                    raise ValueError(f"a reference episode's frames (frame_index {index[:6].tolist()}...) do not "
+                                     f"hold a frame every {dt} env steps from step 0; record it with a frame "
+                                     f"step that divides {dt}")
+                keys = ep.frames[at]
             if len(keys) < 2:
                 raise ValueError(f"a reference episode has {len(keys)} key frame(s) {dt} env steps apart; "
                                  f"it needs at least 2")

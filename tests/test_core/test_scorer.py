@@ -86,5 +86,10 @@ def test_reference_scores_are_the_per_position_mean_of_the_episodes_curves():
     np.testing.assert_allclose(scorer.reference_scores([ep], instr), c_long)
     with pytest.raises(ValueError, match="at least 2"):
         scorer.reference_scores([long[:2]], instr)
+    gappy = Episode(frames=long[::3], frame_index=np.arange(0, 11, 3, dtype=np.int32),  # steps 0, 3, 6, 9
+                    actions=np.zeros((10, 4), np.float32), rewards=np.zeros(10, np.float32),
+                    successes=np.zeros(10, bool), states=np.zeros((11, 3), np.float32), meta={"task": "reach"})
+    with pytest.raises(ValueError, match="a frame every 2 env steps"):
+        scorer.reference_scores([gappy], instr)
     with pytest.raises(ValueError, match="at least one episode"):
         scorer.reference_scores([], instr)
