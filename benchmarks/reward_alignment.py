@@ -59,7 +59,7 @@ import torch
 import moto_rl.envs as E
 from moto_rl.policy import MotoPolicy
 from moto_rl.ranking import combine_scores, get_prior, score_trajectories
-from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer
+from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores
 
 
 def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):
@@ -105,8 +105,7 @@ def per_pair(frames: list[np.ndarray], prior, task: str, context: str, window: i
     scorer, each pair capped at ``cap`` for its position (as ``MotoReward.set_cap``)."""
     if cap is not None:
         raw = per_pair(frames, prior, task, context, window)[prior.info.reward_score]
-        return {prior.info.reward_score: [np.minimum(r, cap[np.minimum(np.arange(len(r)), len(cap) - 1)])
-                                          for r in raw]}
+        return {prior.info.reward_score: [cap_scores(r, np.arange(1, len(r) + 1), cap) for r in raw]}
     if context == "sliding" or window:
         return {prior.info.reward_score: pair_rewards(frames, prior, task, context, window)}
     res = score_trajectories(frames, task=task, model=prior, score="conditional")

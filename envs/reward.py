@@ -33,7 +33,7 @@ import numpy as np
 
 from moto_rl.prior import MotoPrior
 from moto_rl.ranking import get_prior
-from moto_rl.reward import MotionScorer, RunningStats
+from moto_rl.reward import MotionScorer, RunningStats, cap_scores
 
 logger = logging.getLogger(__name__)
 NORMS = ("running", "task", "none")
@@ -115,10 +115,7 @@ class _MotoRewardCore:
 
     def _capped(self, raw: np.ndarray, pair_numbers: list[int]) -> np.ndarray:
         """raw (k,) of pairs numbered ``pair_numbers`` (1 = an episode's first pair) -> capped."""
-        if self.cap is None:
-            return raw
-        idx = np.minimum(np.asarray(pair_numbers), len(self.cap)) - 1
-        return np.minimum(raw, self.cap[idx])  # NaN stays NaN: _normalise counts it
+        return raw if self.cap is None else cap_scores(raw, pair_numbers, self.cap)  # NaN: _normalise counts it
 
     def _normalise(self, raw: np.ndarray) -> np.ndarray:
         """raw (B,) -> normalised Moto terms (B,); non-finite values are counted and become 0."""

@@ -39,6 +39,13 @@ REWARD_SCORES = ("conditional", "contrast", "pmi")
 CONTEXTS = ("chunked", "sliding")
 
 
+def cap_scores(raw: np.ndarray, pair_numbers, cap: np.ndarray) -> np.ndarray:
+    """Raw values of the pairs numbered ``pair_numbers`` (1 = an episode's first pair), each capped
+    at ``cap[n - 1]`` (the last level for pairs past its end). NaN stays NaN."""
+    idx = np.minimum(np.asarray(pair_numbers), len(cap)) - 1
+    return np.minimum(raw, cap[idx])
+
+
 @dataclass
 class RunningStats:
     """Welford running mean / variance of the raw log-likelihoods."""
