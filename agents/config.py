@@ -92,9 +92,14 @@ class PPOConfig(OptimConfig):
     lmbda: float = 0.95
     entropy_coeff: float = 1e-3
     critic_coeff: float = 0.5
+    critic_warmup_batches: int = field(default=0, metadata={"help": "the first batches train the critic only (the "
+                                                                    "actor gets just the imitation term): advantages "
+                                                                    "from an untrained critic are noise"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.critic_warmup_batches < 0:
+            raise ValueError(f"ppo critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
         if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:
             raise ValueError("ppo frames_per_batch, epochs and minibatch_size must be >= 1")
         if self.frames_per_batch % self.minibatch_size:
@@ -170,6 +175,9 @@ class TrainConfig:
                                                              "std per action dimension (the policy's log_std is set "
                                                              "to its log); 0 = keep the policy's (0.3 after "
                                                              "co-fine-tuning)"})
+    critic_time: bool = field(default=False, metadata={"help": "the critics also read the fraction of the episode "
+                                                               "left (fixed-length episodes: the return-to-go "
+                                                               "depends on it); the policy never sees it"})
     ppo: PPOConfig = field(default_factory=PPOConfig)
     sac: SACConfig = field(default_factory=SACConfig)
 

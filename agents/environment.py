@@ -3,12 +3,18 @@
 Reset seeds come from the number of env frames taken so far (``seed + frames // max_steps``):
 episodes have a fixed length, so the i-th training episode always starts from the same state,
 in an unbroken run and in one resumed from a checkpoint (which restores the frame counter).
+
+With ``time_left`` the state the critics read (never the policy, which sees pixels) ends in the
+fraction of the episode still to come, 1 at reset and 0 at the last step: with fixed-length
+episodes the return-to-go depends on it (Pardo et al. 2018, "Time Limits in Reinforcement
+Learning"), and a critic that cannot see it leaves the advantages full of that dependence.
 """
 from __future__ import annotations
 
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from moto_rl.envs import MotoReward, make, to_torchrl
 
@@ -27,11 +33,40 @@ class FrameSeededResets(gym.Wrapper):
         return self.env.step(action)
 
 
+class TimeLeft(gym.Wrapper):
+    """Appends ``1 - t / max_steps`` to ``obs["state"]`` (see the module docstring)."""
+
+    def __init__(self, env: gym.Env, max_steps: int):
+        super().__init__(env)
+        self.max_steps, self.t = max_steps, 0
+        space = env.observation_space
+        if not isinstance(space, gym.spaces.Dict) or "state" not in space.spaces:
+            raise ValueError(f"time_left needs observations with a 'state' entry, got {space}")
+        state = space["state"]
+        low = np.append(state.low, np.float32(0)).astype(state.dtype)
+        high = np.append(state.high, np.float32(1)).astype(state.dtype)
+        self.observation_space = gym.spaces.Dict({**space.spaces, "state": gym.spaces.Box(low, high, dtype=state.dtype)})
+
+    def _obs(self, obs: dict) -> dict:
+        left = max(0.0, 1.0 - self.t / self.max_steps)
+        return {**obs, "state": np.append(obs["state"], np.float32(left)).astype(obs["state"].dtype)}
+
+    def reset(self, **kwargs):
+        self.t = 0
+        obs, info = self.env.reset(**kwargs)
+        return self._obs(obs), info
+
+    def step(self, action):
+        self.t += 1
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._obs(obs), reward, terminated, truncated, info
+
+
 class TrainEnv:
     """Holds the gymnasium chain (to read and restore its state) and the torchrl env on top."""
 
     def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0,
-                 context: str = "chunked", cap_reference=None):
+                 context: str = "chunked", cap_reference=None, time_left: bool = False):
         base = make(task, image_size=prior.info.image_size, camera=prior.info.camera,
                     max_episode_steps=max_steps)
         self.moto: MotoReward | None = None
@@ -45,7 +80,7 @@ class TrainEnv:
                 self.moto.set_cap(self.moto.reference_scores(cap_reference))
             env = self.moto
         self.seeded = FrameSeededResets(env, seed, max_steps)
-        self.torchrl = to_torchrl(self.seeded)
+        self.torchrl = to_torchrl(TimeLeft(self.seeded, max_steps) if time_left else self.seeded)
 
     def state_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"frames": self.seeded.frames}

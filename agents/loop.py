@@ -88,7 +88,7 @@ class RLRun:
             cap_reference = clips.episodes if clips is not None else select_demos(cfg.demo_data, spec.name,
                                                                                   "expert", cfg.demos)
         self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus,
-                            cfg.reward_context, cap_reference)
+                            cfg.reward_context, cap_reference, cfg.critic_time)
         if self.env.moto is not None and self.env.moto.cap is not None:
             logger.info("MotoReward capped at the demos' per-pair values: %s", np.round(self.env.moto.cap, 3).tolist())
         tenv = self.env.torchrl

@@ -1,4 +1,8 @@
-"""PPO on torchrl (``ClipPPOLoss`` + ``GAE``) with the imitation term added to every minibatch."""
+"""PPO on torchrl (``ClipPPOLoss`` + ``GAE``) with the imitation term added to every minibatch.
+
+With ``critic_warmup_batches`` N the first N batches train the critic alone (the actor still
+gets the imitation term): the first batch's advantages would come from a randomly initialised
+critic, and PPO's normalised advantages turn that into full-size steps in random directions."""
 from __future__ import annotations
 
 import torch
@@ -32,12 +36,14 @@ class PPO:
         with torch.no_grad():
             self.advantage(batch)
         data = batch.reshape(-1)
+        warmup = frames <= cfg.critic_warmup_batches * cfg.frames_per_batch
+        keys = ("loss_critic",) if warmup else ("loss_objective", "loss_critic", "loss_entropy")
         means = MeanMetrics()
         for _ in range(cfg.epochs):
             perm = torch.randperm(data.shape[0])
             for s in range(0, data.shape[0], cfg.minibatch_size):
                 out = self.loss(data[perm[s:s + cfg.minibatch_size]])
-                terms = {k: out[k] for k in ("loss_objective", "loss_critic", "loss_entropy")}
+                terms = {k: out[k] for k in keys}
                 metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
                                               list(self.optimizers.values()), cfg.max_grad_norm)
                 means.add({**metrics, "entropy": float(out["entropy"]) if "entropy" in out.keys() else 0.0})

@@ -135,6 +135,52 @@ def test_reward_cap_from_the_demos(assets, tmp_path, caplog):
     assert report["frames"] == 32
 
 
+def test_time_left_ends_the_critics_state():
+    """critic_time: the state the critics read ends in the fraction of the episode left, 1 at reset
+    and 1 - t / max_steps after t steps; the pixels are untouched."""
+    import moto_rl.envs as E
+    from moto_rl.agents.environment import TimeLeft
+
+    base = E.make("reach", image_size=32, max_episode_steps=8)
+    env = TimeLeft(base, max_steps=8)
+    try:
+        obs, _ = env.reset(seed=0)
+        d = base.observation_space["state"].shape[0]
+        assert env.observation_space["state"].shape == (d + 1,) and obs["state"].shape == (d + 1,)
+        assert obs["state"][-1] == 1.0 and env.observation_space.contains(obs)
+        for t in range(1, 4):
+            obs, *_ = env.step(env.action_space.sample())
+            assert obs["state"][-1] == pytest.approx(1 - t / 8)
+        assert obs["pixels"].shape == (32, 32, 3)
+        obs, _ = env.reset(seed=1)
+        assert obs["state"][-1] == 1.0
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="'state' entry"):
+        TimeLeft(E.make("reach", image_size=32, obs_mode="pixels"), max_steps=8)
+
+
+def test_critic_warmup_and_time_left_in_a_run(assets, tmp_path):
+    """--ppo.critic_warmup_batches 1: the first batch trains the critic (and the imitation term)
+    only; from the second on PPO's objective is back. --critic-time: the critic reads one more
+    input than the simulator state."""
+    from moto_rl.agents.loop import RLRun
+    from moto_rl.agents.train import demo_clips
+    from moto_rl.prior import MotoPrior
+
+    cfg = config(assets, tmp_path / "warm", "ppo", critic_time=True,
+                 ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, critic_warmup_batches=1))
+    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
+    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    state_dim = run_.env.seeded.observation_space["state"].shape[0]
+    assert run_.env.torchrl.observation_spec["observation"].shape[-1] == state_dim + 1
+    run_.env.close()
+    first, second = run(cfg)["train"]
+    assert "loss_objective" not in first and "loss_entropy" not in first
+    assert np.isfinite(first["loss_critic"]) and np.isfinite(first["loss_imitation"])
+    assert np.isfinite(second["loss_objective"])
+
+
 def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     """--algo bc: PPO's number of optimizer steps per batch on the imitation term alone, virtual
     frames (the collector is never built), evaluations on the same cadence."""
@@ -256,6 +302,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--algo", "bc", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"], "--algo bc trains on"),
     (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
+    (["--ppo.critic_warmup_batches", "-1"], "ppo critic_warmup_batches must be >= 0, got -1"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
     (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
