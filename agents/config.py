@@ -14,6 +14,7 @@ ALGOS = ("ppo", "sac", "sb3-sac", "bc")
 REWARDS = ("moto", "env", "moto+success", "none")
 MOTO_REWARDS = ("moto", "moto+success")  # the rewards MotoReward computes
 REWARD_CAPS = ("none", "demos")
+REWARD_SPANS = ("all", "last")
 PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
 STD_LR_HELP = ("learning rate of the action std (the policy's log_std); 0 = the policy's lr. At the "
@@ -140,6 +141,11 @@ class TrainConfig:
     reward_cap: str = field(default="none", metadata={"help": "none | demos: cap each pair's MotoReward at the "
                                                              "demos' mean value for that pair position (a guard "
                                                              "against reward hacking)"})
+    reward_span: str = field(default="all", metadata={"help": "all | last: only the pairs of the episode's last "
+                                                              "chunked window (the GPT's sequence_length pairs) "
+                                                              "pay MotoReward, where a fixed-length episode shows "
+                                                              "whether the task got done; the earlier pairs are "
+                                                              "scored for context and pay 0"})
     eval_every: int = field(default=5000, metadata={"help": "env frames between evaluations"})
     eval_episodes: int = 10
     eval_seed: int = field(default=1000, metadata={"help": "env seed of the first evaluation episode"})
@@ -193,6 +199,12 @@ class TrainConfig:
         if self.reward_cap != "none" and (self.reward not in MOTO_REWARDS or self.algo in ("bc", "sb3-sac")):
             raise ValueError(f"--reward_cap {self.reward_cap} caps MotoReward: it needs --reward moto or moto+success "
                              f"and --algo ppo or sac (got --reward {self.reward} --algo {self.algo})")
+        if self.reward_span not in REWARD_SPANS:
+            raise ValueError(f"unknown reward_span {self.reward_span!r}; allowed: {list(REWARD_SPANS)}")
+        if self.reward_span != "all" and (self.reward not in MOTO_REWARDS or self.algo in ("bc", "sb3-sac")):
+            raise ValueError(f"--reward_span {self.reward_span} picks the pairs MotoReward pays: it needs --reward "
+                             f"moto or moto+success and --algo ppo or sac (got --reward {self.reward} "
+                             f"--algo {self.algo})")
         _ = self.imitation  # builds (and so validates) the imitation config from the bc_* fields
         self.ppo = _as_config(self.ppo, PPOConfig, "ppo")
         self.sac = _as_config(self.sac, SACConfig, "sac")

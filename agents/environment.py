@@ -66,7 +66,7 @@ class TrainEnv:
     """Holds the gymnasium chain (to read and restore its state) and the torchrl env on top."""
 
     def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0,
-                 context: str = "chunked", cap_reference=None, time_left: bool = False):
+                 context: str = "chunked", cap_reference=None, time_left: bool = False, span: str = "all"):
         base = make(task, image_size=prior.info.image_size, camera=prior.info.camera,
                     max_episode_steps=max_steps)
         self.moto: MotoReward | None = None
@@ -78,6 +78,9 @@ class TrainEnv:
                                    success_bonus=success_bonus if reward == "moto+success" else 0.0)
             if cap_reference is not None:  # demos: no pair pays more than the demos earned there
                 self.moto.set_cap(self.moto.reference_scores(cap_reference))
+            if span == "last":  # the first pair of the episode's last chunked window
+                window = self.moto.scorer.window
+                self.moto.set_pay_from(window * (max(max_steps // self.moto.dt - 1, 0) // window) + 1)
             env = self.moto
         self.seeded = FrameSeededResets(env, seed, max_steps)
         self.torchrl = to_torchrl(TimeLeft(self.seeded, max_steps) if time_left else self.seeded)

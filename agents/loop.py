@@ -88,9 +88,13 @@ class RLRun:
             cap_reference = clips.episodes if clips is not None else select_demos(cfg.demo_data, spec.name,
                                                                                   "expert", cfg.demos)
         self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus,
-                            cfg.reward_context, cap_reference, cfg.critic_time)
+                            cfg.reward_context, cap_reference, cfg.critic_time, cfg.reward_span)
         if self.env.moto is not None and self.env.moto.cap is not None:
             logger.info("MotoReward capped at the demos' per-pair values: %s", np.round(self.env.moto.cap, 3).tolist())
+        if self.env.moto is not None and self.env.moto.pay_from > 1:
+            moto = self.env.moto
+            logger.info("MotoReward pays pairs %d-%d only (env steps %d-%d of each episode)", moto.pay_from,
+                        cfg.max_steps // moto.dt, (moto.pay_from - 1) * moto.dt, cfg.max_steps // moto.dt * moto.dt)
         tenv = self.env.torchrl
         state_dim = tenv.observation_spec["observation"].shape[-1]
         if cfg.action_std:

@@ -22,6 +22,12 @@ scored. A NaN or inf log-likelihood is never passed on: it is counted
 (demonstrations, :meth:`reference_scores`) earned at that point of their episodes. A guard against
 reward hacking: motion the prior likes *more* than the demonstrations' buys nothing, so the return
 can only grow where the policy's motion falls short of the demonstrations'.
+
+:meth:`set_pay_from` ``(m)`` makes the pairs numbered below ``m`` pay 0: they are still scored
+(they are the context of the later pairs in their window, and ``info["moto_log_prob"]`` carries
+their raw value) but stay out of the reward and of its running statistics. ``moto-rl train
+--reward-span last`` uses it to pay only the episode's last window, where a fixed-length
+episode shows whether the task got done.
 """
 from __future__ import annotations
 
@@ -81,6 +87,7 @@ class _MotoRewardCore:
         self.dt = self.prior.dt
         self.streams = self.scorer.streams(n_envs, self.instruction)
         self.cap: np.ndarray | None = None
+        self.pay_from = 1
         size = self.prior.info.image_size
         self._frame_shape = (size, size, 3)
 
@@ -113,9 +120,26 @@ class _MotoRewardCore:
                              f"got shape {arr.shape} with {int((~np.isfinite(arr)).sum())} non-finite value(s)")
         self.cap = arr
 
+    def set_pay_from(self, pair: int) -> None:
+        """Pairs numbered below ``pair`` (1 = an episode's first pair) pay 0; 1 pays them all. See
+        the module docstring."""
+        if isinstance(pair, bool) or not isinstance(pair, (int, np.integer)) or pair < 1:
+            raise ValueError(f"pay_from must be a pair number >= 1 (1 = every pair pays), got {pair!r}")
+        self.pay_from = int(pair)
+
     def _capped(self, raw: np.ndarray, pair_numbers: list[int]) -> np.ndarray:
         """raw (k,) of pairs numbered ``pair_numbers`` (1 = an episode's first pair) -> capped."""
         return raw if self.cap is None else cap_scores(raw, pair_numbers, self.cap)  # NaN: _normalise counts it
+
+    def _terms(self, raw: np.ndarray, pair_numbers: list[int]) -> np.ndarray:
+        """raw (k,) of pairs numbered ``pair_numbers`` -> their Moto terms: capped and normalised,
+        0 for the pairs before ``pay_from`` (which stay out of the running statistics)."""
+        numbers = np.asarray(pair_numbers)
+        paid = numbers >= self.pay_from
+        out = np.zeros(len(raw), dtype=np.float64)
+        if paid.any():
+            out[paid] = self._normalise(self._capped(raw[paid], numbers[paid]))
+        return out
 
     def _normalise(self, raw: np.ndarray) -> np.ndarray:
         """raw (B,) -> normalised Moto terms (B,); non-finite values are counted and become 0."""
@@ -208,7 +232,7 @@ class MotoReward(gym.Wrapper, gym.utils.RecordConstructorArgs, _MotoRewardCore):
             raw = self._score([0], [self._check_frame(_frame_from(self.env, obs), "step()")])
             info = dict(info)
             info["moto_log_prob"] = float(raw[0])
-            scored = float(self._normalise(self._capped(raw, [h.t // self.dt]))[0])
+            scored = float(self._terms(raw, [h.t // self.dt])[0])
         reward = self._mix(self._moto_term(h, scored), float(env_reward), bool(info.get("success", False)))
         return obs, reward, terminated, truncated, info
 
@@ -281,7 +305,7 @@ class MotoRewardVector(gym.vector.VectorWrapper, _MotoRewardCore):
                         last_frames[i] = self._check_frame(fo["pixels"] if isinstance(fo, dict) else fo,
                                                            "final_obs")
             raw = self._score(due, [last_frames[i] for i in due])
-            norm = self._normalise(self._capped(raw, [self._hists[i].t // self.dt for i in due]))
+            norm = self._terms(raw, [self._hists[i].t // self.dt for i in due])
             for k, i in enumerate(due):
                 scored[i] = float(norm[k])
                 raw_all[i] = raw[k]

@@ -181,6 +181,22 @@ def test_critic_warmup_and_time_left_in_a_run(assets, tmp_path):
     assert np.isfinite(second["loss_objective"])
 
 
+def test_reward_span_last_pays_the_last_window_only(assets, tmp_path):
+    """--reward_span last: with 8-step episodes, dt 2 and 3-pair windows the 4 pairs are chunked
+    1-3 | 4, so MotoReward pays pair 4 (env step 8) only."""
+    from moto_rl.agents.loop import RLRun
+    from moto_rl.agents.train import demo_clips
+    from moto_rl.prior import MotoPrior
+
+    cfg = config(assets, tmp_path / "span", "ppo", reward_span="last")
+    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
+    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    assert run_.env.moto.pay_from == 4
+    run_.env.close()
+    report = run(cfg)
+    assert report["frames"] == 32 and all(np.isfinite(r["loss_objective"]) for r in report["train"])
+
+
 def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     """--algo bc: PPO's number of optimizer steps per batch on the imitation term alone, virtual
     frames (the collector is never built), evaluations on the same cadence."""
@@ -298,6 +314,8 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--reward-cap", "expert"], "unknown reward_cap 'expert'; allowed: ['none', 'demos']"),
     (["--reward", "env", "--reward-cap", "demos"], "--reward_cap demos caps MotoReward"),
     (["--reward", "none", "--reward-cap", "demos"], "--reward_cap demos caps MotoReward"),
+    (["--reward-span", "first"], "unknown reward_span 'first'; allowed: ['all', 'last']"),
+    (["--reward", "env", "--reward-span", "last"], "--reward_span last picks the pairs MotoReward pays"),
     (["--precision", "fp16"], "unknown precision 'fp16'; allowed: ['fp32', 'bf16']"),
     (["--algo", "bc", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"], "--algo bc trains on"),
     (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),

@@ -222,3 +222,31 @@ def test_bad_caps_are_refused(prior, cap, message):
     env = E.MotoReward(make(), model=prior)
     with pytest.raises(ValueError, match=message):
         env.set_cap(cap)
+
+
+def test_pay_from_zeroes_the_earlier_pairs_and_keeps_them_out_of_the_statistics(prior):
+    """set_pay_from(m): pairs 1..m-1 pay 0 (their raw value still in info); pair m on pays as
+    before; the running statistics see only the paid pairs; the vector twin agrees."""
+    env = E.MotoReward(make(), model=prior, normalize="none")
+    raws, rewards = _raw_and_rewards(env)  # 6 pairs
+    env.set_pay_from(4)
+    raws_p, rewards_p = _raw_and_rewards(env)
+    np.testing.assert_allclose(raws_p, raws)
+    np.testing.assert_allclose(rewards_p, np.concatenate([[0, 0, 0], raws[3:]]))
+    running = E.MotoReward(make(), model=prior)
+    running.set_pay_from(4)
+    _raw_and_rewards(running)
+    assert running.stats.count == 3
+    np.testing.assert_allclose(running.stats.mean, raws[3:].mean())
+    venv = E.MotoRewardVector(E.make_vec("reach", 2, seed=0, image_size=SIZE, max_episode_steps=12),
+                              model=prior, normalize="none")
+    venv.set_pay_from(4)
+    venv.reset(seed=[0, 0])
+    vec = np.array([venv.step(np.zeros((2, 4), np.float32))[1] for _ in range(12)])
+    env.reset(seed=0)
+    single = [env.step(np.zeros(4, np.float32))[1] for _ in range(12)]
+    np.testing.assert_allclose(vec[:, 0], single, atol=1e-6)
+    assert np.count_nonzero(vec[:, 0]) == 3
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="pay_from must be a pair number >= 1"):
+            env.set_pay_from(bad)
