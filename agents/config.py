@@ -96,9 +96,14 @@ class PPOConfig(OptimConfig):
     critic_warmup_batches: int = field(default=0, metadata={"help": "the first batches train the critic only (the "
                                                                     "actor gets just the imitation term): advantages "
                                                                     "from an untrained critic are noise"})
+    ref_kl_coeff: float = field(default=0.0, metadata={"help": "weight of KL(policy || the policy RL started "
+                                                               "from) on each minibatch's frames: an anchor "
+                                                               "against drift where the demos are not; 0 = off"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.ref_kl_coeff < 0:
+            raise ValueError(f"ppo ref_kl_coeff must be >= 0, got {self.ref_kl_coeff}")
         if self.critic_warmup_batches < 0:
             raise ValueError(f"ppo critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
         if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:

@@ -66,8 +66,12 @@ def test_same_seed_same_result(assets, tmp_path, algo):
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 
+ANCHORED = PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, ref_kl_coeff=0.5)
+
+
 @pytest.mark.parametrize("algo,extra", [("ppo", {}), ("sac", {}),
-                                        ("ppo", {"self_imitation_top": 0.5, "self_imitation_keep": 3})])
+                                        ("ppo", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
+                                        ("ppo", {"ppo": ANCHORED})])  # the reference stays the start policy
 def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, extra, monkeypatch):
     def cfg(*a, **kw):  # every run of this test carries the extra settings
         return config(*a, **{**extra, **kw})
@@ -197,6 +201,30 @@ def test_reward_span_last_pays_the_last_window_only(assets, tmp_path):
     assert report["frames"] == 32 and all(np.isfinite(r["loss_objective"]) for r in report["train"])
 
 
+def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path):
+    """--ppo.ref_kl_coeff: every update pays KL(policy || start policy) on its frames; the
+    reference is a frozen copy of the start, so it is 0 until the policy moves and the reference's
+    weights never change."""
+    from moto_rl.agents.loop import RLRun
+    from moto_rl.agents.train import demo_clips
+    from moto_rl.prior import MotoPrior
+
+    cfg = config(assets, tmp_path / "kl", "ppo", ppo=ANCHORED)
+    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
+    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    reference = run_.algo.reference
+    assert reference.policy is not policy and not any(p.requires_grad for p in reference.parameters())
+    before = {k: v.clone() for k, v in reference.state_dict().items()}
+    report = run_.fit()
+    first, second = report["train"]
+    assert 0 <= first["loss_ref_kl"] < second["loss_ref_kl"] and np.isfinite(second["loss_ref_kl"])
+    assert all(torch.equal(before[k], v) for k, v in reference.state_dict().items())
+    start = MotoPolicy.from_pretrained(assets / "policy").state_dict()
+    assert all(torch.equal(start[k], v) for k, v in reference.policy.state_dict().items() if k in start)
+    plain = run(config(assets, tmp_path / "plain", "ppo"))
+    assert "loss_ref_kl" not in plain["train"][-1]
+
+
 def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     """--algo bc: PPO's number of optimizer steps per batch on the imitation term alone, virtual
     frames (the collector is never built), evaluations on the same cadence."""
@@ -321,6 +349,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
     (["--ppo.critic_warmup_batches", "-1"], "ppo critic_warmup_batches must be >= 0, got -1"),
+    (["--ppo.ref_kl_coeff", "-0.1"], "ppo ref_kl_coeff must be >= 0, got -0.1"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
     (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
