@@ -201,12 +201,13 @@ class TrainConfig:
             raise ValueError(f"unknown reward_context {self.reward_context!r}; allowed: {list(CONTEXTS)}")
         if self.reward_cap not in REWARD_CAPS:
             raise ValueError(f"unknown reward_cap {self.reward_cap!r}; allowed: {list(REWARD_CAPS)}")
-        if self.reward_cap != "none" and (self.reward not in MOTO_REWARDS or self.algo in ("bc", "sb3-sac")):
+        moto_rl_run = self.reward in MOTO_REWARDS and self.algo not in ("bc", "sb3-sac")  # RL paid by MotoReward
+        if self.reward_cap != "none" and not moto_rl_run:
             raise ValueError(f"--reward_cap {self.reward_cap} caps MotoReward: it needs --reward moto or moto+success "
                              f"and --algo ppo or sac (got --reward {self.reward} --algo {self.algo})")
         if self.reward_span not in REWARD_SPANS:
             raise ValueError(f"unknown reward_span {self.reward_span!r}; allowed: {list(REWARD_SPANS)}")
-        if self.reward_span != "all" and (self.reward not in MOTO_REWARDS or self.algo in ("bc", "sb3-sac")):
+        if self.reward_span != "all" and not moto_rl_run:
             raise ValueError(f"--reward_span {self.reward_span} picks the pairs MotoReward pays: it needs --reward "
                              f"moto or moto+success and --algo ppo or sac (got --reward {self.reward} "
                              f"--algo {self.algo})")
