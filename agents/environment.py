@@ -78,9 +78,8 @@ class TrainEnv:
                                    success_bonus=success_bonus if reward == "moto+success" else 0.0)
             if cap_reference is not None:  # demos: no pair pays more than the demos earned there
                 self.moto.set_cap(self.moto.reference_scores(cap_reference))
-            if span == "last":  # the first pair of the episode's last chunked window
-                window = self.moto.scorer.window
-                self.moto.set_pay_from(window * (max(max_steps // self.moto.dt - 1, 0) // window) + 1)
+            if span == "last":  # from the first pair of the episode's last chunked window on
+                self.moto.set_pay_from(self.moto.scorer.last_window_start(max_steps // self.moto.dt))
             env = self.moto
         self.seeded = FrameSeededResets(env, seed, max_steps)
         self.torchrl = to_torchrl(TimeLeft(self.seeded, max_steps) if time_left else self.seeded)

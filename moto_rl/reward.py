@@ -87,6 +87,12 @@ class MotionScorer:
         self.prior, self.mode, self.score_kind, self.window = prior, mode, score, window
         self.context = context
 
+    def last_window_start(self, n_pairs: int) -> int:
+        """The number of the first pair of the chunked window that holds pair ``n_pairs`` (the
+        last of an episode of ``n_pairs`` pairs): ``W * floor((n_pairs - 1) / W) + 1``; 1 when
+        there are no pairs."""
+        return self.window * (max(n_pairs - 1, 0) // self.window) + 1
+
     def streams(self, n_envs: int, instruction: str) -> "EpisodeStreams":
         """Per-env scoring state for ``n_envs`` episodes under one instruction."""
         return EpisodeStreams(self, n_envs, instruction)

@@ -93,3 +93,8 @@ def test_reference_scores_are_the_per_position_mean_of_the_episodes_curves():
         scorer.reference_scores([gappy], instr)
     with pytest.raises(ValueError, match="at least one episode"):
         scorer.reference_scores([], instr)
+
+
+def test_last_window_start_follows_the_chunked_windows():
+    scorer = MotionScorer(tiny_prior(dt=2, steps=3))  # windows of 3 pairs: 1-3 | 4-6 | 7-...
+    assert [scorer.last_window_start(n) for n in (0, 1, 3, 4, 6, 7, 15)] == [1, 1, 1, 4, 4, 7, 13]
