@@ -10,7 +10,9 @@ Each group starts four policies from one initial state (a fresh seed, never used
 
 All four run for the expert's episode length, recorded at the env's step rate with the pixel env's
 default settings, and are scored with ``moto_rl.ranking``. Prints pairwise accuracies and the
-triplet accuracy (expert > failed > random) for training and held-out tasks.
+triplet accuracy (expert > failed > random) for training and held-out tasks; per task, the
+headline score's accuracies; per split, each class's mean per-token log-likelihood with and
+without the instruction.
 
     python benchmarks/ranking.py [--model moto-metaworld] [--groups 50] [--score contrast]
         [--cache runs/ranking_groups] [--posterior]
@@ -117,14 +119,26 @@ def group_scores(prior, task: str, group: dict, posterior: bool) -> dict[str, di
     return out
 
 
-def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, cache: Path | None = None):
-    acc = {s: {"expert_over_random": [], "expert_over_failed": [], "expert_over_noisy": [],
-               "failed_over_random": [], "triplet": []} for s in scores_to_report}
+def pairwise(v: dict[str, float]) -> dict[str, bool]:
+    """One group's orderings from its class -> score values."""
+    return {"expert_over_random": v["expert"] > v["random"], "expert_over_failed": v["expert"] > v["failed"],
+            "expert_over_noisy": v["expert"] > v["noisy"], "failed_over_random": v["failed"] > v["random"],
+            "triplet": v["expert"] > v["failed"] > v["random"]}
+
+
+def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, cache: Path | None = None,
+             headline: str | None = None):
+    """Accuracies per score over the tasks' groups. With ``headline``, also prints that score's
+    accuracies per task and each class's mean per-token log-likelihood with and without the
+    instruction (where a split's ordering goes wrong: the instruction, or motion the GPT finds
+    unfamiliar whatever it is told)."""
+    acc = {s: {k: [] for k in pairwise(dict.fromkeys(CLASSES, 0.0))} for s in scores_to_report}
+    lik = {c: [] for c in CLASSES}
     made = 0
     for task in tasks:
         spec = E.get_task(task)
         env = E.make(task, image_size=prior.info.image_size, camera=prior.info.camera)
-        seed, got = seed0, 0
+        seed, got, mine = seed0, 0, []
         while got < groups_per_task and seed < seed0 + groups_per_task * 4:
             g = cached_group(env, spec, seed, cache)
             seed += 1
@@ -133,15 +147,22 @@ def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, c
             got += 1
             scores = group_scores(prior, task, g, "posterior" in scores_to_report)
             for s in scores_to_report:
-                v, a = scores[s], acc[s]
-                a["expert_over_random"].append(v["expert"] > v["random"])
-                a["expert_over_failed"].append(v["expert"] > v["failed"])
-                a["expert_over_noisy"].append(v["expert"] > v["noisy"])
-                a["failed_over_random"].append(v["failed"] > v["random"])
-                a["triplet"].append(v["expert"] > v["failed"] > v["random"])
+                for k, ok in pairwise(scores[s]).items():
+                    acc[s][k].append(ok)
+            if headline:
+                mine.append(pairwise(scores[headline]))
+            for c in CLASSES:
+                lik[c].append((scores["conditional"][c], scores["unconditional"][c]))
         env.close()
         made += got
-        print(f"  {task}: {got} groups", flush=True)
+        line = f"  {task}: {got} groups"
+        if headline and mine:
+            line += f"; {headline}: " + "  ".join(f"{k}={np.mean([m[k] for m in mine]):.2f}" for k in
+                                                   ("expert_over_random", "expert_over_failed", "triplet"))
+        print(line, flush=True)
+    if headline and made:
+        print("  mean per-token log-likelihood (with instruction / without): " + "  ".join(
+            f"{c} {np.mean([x[0] for x in lik[c]]):.3f} / {np.mean([x[1] for x in lik[c]]):.3f}" for c in CLASSES))
     return {s: {k: float(np.mean(v)) for k, v in a.items()} for s, a in acc.items()}, made
 
 
@@ -168,7 +189,7 @@ def main() -> None:
     for split, tasks in (("train", train_tasks), ("heldout", held)):
         per_task = -(-args.groups // len(tasks))
         print(f"{split}: {tasks}")
-        res[split], n = evaluate(prior, tasks, per_task, args.seed, scores, cache)
+        res[split], n = evaluate(prior, tasks, per_task, args.seed, scores, cache, headline)
         print(f"{split}: {n} groups")
         for s in scores:
             print(f"  score={s:13s} " + "  ".join(f"{k}={v:.2f}" for k, v in res[split][s].items()))
