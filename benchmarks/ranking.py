@@ -138,7 +138,7 @@ def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, c
     for task in tasks:
         spec = E.get_task(task)
         env = E.make(task, image_size=prior.info.image_size, camera=prior.info.camera)
-        seed, got, mine = seed0, 0, []
+        seed, got, task_orders = seed0, 0, []
         while got < groups_per_task and seed < seed0 + groups_per_task * 4:
             g = cached_group(env, spec, seed, cache)
             seed += 1
@@ -150,14 +150,14 @@ def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, c
                 for k, ok in pairwise(scores[s]).items():
                     acc[s][k].append(ok)
             if headline:
-                mine.append(pairwise(scores[headline]))
+                task_orders.append(pairwise(scores[headline]))
             for c in CLASSES:
                 lik[c].append((scores["conditional"][c], scores["unconditional"][c]))
         env.close()
         made += got
         line = f"  {task}: {got} groups"
-        if headline and mine:
-            line += f"; {headline}: " + "  ".join(f"{k}={np.mean([m[k] for m in mine]):.2f}" for k in
+        if headline and task_orders:
+            line += f"; {headline}: " + "  ".join(f"{k}={np.mean([m[k] for m in task_orders]):.2f}" for k in
                                                    ("expert_over_random", "expert_over_failed", "triplet"))
         print(line, flush=True)
     if headline and made:
