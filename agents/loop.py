@@ -31,7 +31,7 @@ from moto_rl.agents.ppo import PPO
 from moto_rl.agents.report import eval_row, write_report
 from moto_rl.agents.sac import SAC
 from moto_rl.agents.self_imitation import SelfImitation
-from moto_rl.envs.evaluate import evaluate_policy
+from moto_rl.envs.evaluate import evaluate_policy, policy_instruction
 from moto_rl.envs.registry import get_task
 from moto_rl.policy import DemoClips, MotoPolicy
 from moto_rl.training.checkpoint import (latest_checkpoint, load_model_weights, load_state, refuse_to_overwrite,
@@ -80,7 +80,7 @@ class RLRun:
         self.run_dir = Path(cfg.out)
         seed_everything(cfg.seed)  # critics are initialised below; a resume overwrites them
         spec = get_task(cfg.task)
-        self.instruction = policy.config.tasks.get(spec.name) or spec.instruction
+        self.instruction = policy_instruction(policy, spec.name)
         cap_reference = None
         if cfg.reward_cap == "demos":
             from moto_rl.training.policy_train import select_demos

@@ -57,6 +57,7 @@ import numpy as np
 import torch
 
 import moto_rl.envs as E
+from moto_rl.envs.evaluate import policy_instruction
 from moto_rl.policy import MotoPolicy
 from moto_rl.ranking import combine_scores, get_prior, score_trajectories
 from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores
@@ -64,7 +65,7 @@ from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores
 
 def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):
     spec = E.get_task(task)
-    text = policy.config.tasks.get(spec.name) or spec.instruction
+    text = policy_instruction(policy, spec.name)
     env = E.make(task, image_size=policy.config.image_size, camera=policy.config.camera, max_episode_steps=steps)
     gen = torch.Generator().manual_seed(seed)
     out = []

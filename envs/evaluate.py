@@ -42,6 +42,13 @@ class EvalResult:
                 "successes": self.successes, "lengths": self.lengths}
 
 
+def policy_instruction(policy, task: str) -> str:
+    """The instruction ``policy`` is given for ``task``: the one it was fine-tuned with, else the
+    task's own from the registry."""
+    spec = get_task(task)
+    return policy.config.tasks.get(spec.name) or spec.instruction
+
+
 def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_steps: int = 200,
                     execute_steps: int | None = None, mode: str | None = None, record: int = 0,
                     instruction: str | None = None, progress: bool = False,
@@ -57,7 +64,7 @@ def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_step
     k = execute_steps or cfg.execute_steps
     if not 1 <= k <= cfg.chunk_size:
         raise ValueError(f"execute_steps must be in [1, {cfg.chunk_size}], got {k}")
-    text = instruction or cfg.tasks.get(spec.name) or spec.instruction
+    text = instruction or policy_instruction(policy, spec.name)
     env = make(task, image_size=cfg.image_size, camera=cfg.camera, max_episode_steps=max_steps)
     result = EvalResult(task=spec.name)
     try:

@@ -36,3 +36,15 @@ def test_resolve_tasks():
     assert len(resolve_tasks("all")) == 50
     assert [s.name for s in resolve_tasks("reach, cheetah-run")] == ["reach", "cheetah-run"]
     assert len(resolve_tasks("dmc")) == len(list_tasks("dmc"))
+
+
+def test_policy_instruction_prefers_the_fine_tuning_instruction():
+    from types import SimpleNamespace
+
+    from moto_rl.envs.evaluate import policy_instruction
+
+    tuned = SimpleNamespace(config=SimpleNamespace(tasks={"drawer-open": "pull the drawer out"}))
+    assert policy_instruction(tuned, "drawer-open") == "pull the drawer out"
+    assert policy_instruction(tuned, "reach") == get_task("reach").instruction
+    with pytest.raises(ValueError, match="nope"):
+        policy_instruction(tuned, "nope")
