@@ -18,8 +18,9 @@ import argparse
 
 import numpy as np
 import torch
+from torch.distributions import Independent, Normal, kl_divergence
 
-from moto_rl.envs import get_task
+from moto_rl.envs.evaluate import policy_instruction
 from moto_rl.policy import MotoPolicy
 
 
@@ -56,13 +57,13 @@ def main() -> None:
     start = MotoPolicy.from_pretrained(args.start).eval()
     if args.action_std:
         start.set_std(args.action_std)
-    text = start.config.tasks.get(get_task(args.task).name) or get_task(args.task).instruction
+    text = policy_instruction(start, args.task)
     loc0, std0 = mean_actions(start, frames, text)
     print(f"{len(frames)} frames from {args.episodes} of the start's episodes; start std {std0.tolist()}")
     for i, path in enumerate(filter(None, args.policies.split(","))):
         loc, std = mean_actions(MotoPolicy.from_pretrained(path).eval(), frames, text)
         dmu = loc - loc0
-        kl = (torch.log(std0 / std) + (std ** 2 + dmu ** 2) / (2 * std0 ** 2) - 0.5).sum(-1)
+        kl = kl_divergence(Independent(Normal(loc, std), 1), Independent(Normal(loc0, std0), 1))
         print(f"{path}: std {[round(float(s), 3) for s in std]}, mean |d mean action| {float(dmu.abs().mean()):.4f}, "
               f"KL(policy || start) mean {float(kl.mean()):.3f} median {float(kl.median()):.3f}")
         print(f"RESULT drift_mean_abs_dmu_{i} {float(dmu.abs().mean()):.4f}")
