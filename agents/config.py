@@ -17,6 +17,7 @@ REWARD_CAPS = ("none", "demos")
 REWARD_SPANS = ("all", "last")
 PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
+ADVANTAGE_NORMS = ("minibatch", "batch", "none")
 STD_LR_HELP = ("learning rate of the action std (the policy's log_std); 0 = the policy's lr. At the "
                "fine-tuning lr the std hardly moves in a run, so exploration noise stays at its initial value")
 
@@ -99,11 +100,18 @@ class PPOConfig(OptimConfig):
     ref_kl_coeff: float = field(default=0.0, metadata={"help": "weight of KL(policy || the policy RL started "
                                                                "from) on each minibatch's frames: an anchor "
                                                                "against drift where the demos are not; 0 = off"})
+    advantage_norm: str = field(default="minibatch", metadata={"help": "how advantages are scaled: 'minibatch' "
+                                                                   "(torchrl's default: mean 0, std 1 per "
+                                                                   "minibatch), 'batch' (once over the whole "
+                                                                   "batch) or 'none' (raw: steps scale with how "
+                                                                   "much the return varies)"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.ref_kl_coeff < 0:
             raise ValueError(f"ppo ref_kl_coeff must be >= 0, got {self.ref_kl_coeff}")
+        if self.advantage_norm not in ADVANTAGE_NORMS:
+            raise ValueError(f"ppo advantage_norm must be one of {ADVANTAGE_NORMS}, got {self.advantage_norm!r}")
         if self.critic_warmup_batches < 0:
             raise ValueError(f"ppo critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
         if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:

@@ -7,7 +7,13 @@ critic, and PPO's normalised advantages turn that into full-size steps in random
 With ``ref_kl_coeff`` c > 0 every minibatch also pays ``c * KL(policy || start policy)`` on its
 own frames (the standard guard of RL fine-tuning against a learned reward, as in RLHF): a frozen
 copy of the actor as it was when RL began gives each batch's reference action distribution once,
-before the epochs, and the current distribution is the one the clipped objective just built."""
+before the epochs, and the current distribution is the one the clipped objective just built.
+
+``advantage_norm`` picks how advantages are scaled: torchrl's per-minibatch standardisation
+(``minibatch``, the default), one standardisation over the whole batch (``batch``), or none
+(``none``). Standardised advantages make every step full-size whatever the reward says: with a
+reward that says nothing (every reward 0) they are the critic's noise scaled to unit size; raw
+ones shrink the steps as the return stops varying."""
 from __future__ import annotations
 
 import copy
@@ -36,6 +42,12 @@ class _ClipPPOLoss(ClipPPOLoss):
         return out
 
 
+def standardise_advantage(batch: TensorDictBase, eps: float = 1e-8) -> None:
+    """Mean 0, std 1 over the whole batch, in place (``advantage_norm='batch'``)."""
+    adv = batch["advantage"]
+    batch.set("advantage", (adv - adv.mean()) / adv.std().clamp_min(eps))
+
+
 class PPO:
     name = "ppo"
 
@@ -45,7 +57,8 @@ class PPO:
         self.critic = make_value(state_dim)
         self.advantage = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=self.critic, average_gae=False)
         self.loss = _ClipPPOLoss(actor, self.critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
-                                critic_coeff=cfg.critic_coeff, normalize_advantage=True,
+                                critic_coeff=cfg.critic_coeff,
+                                normalize_advantage=cfg.advantage_norm == "minibatch",
                                 loss_critic_type="smooth_l1")
         self.optimizers = {"actor": actor_optimizer(policy, cfg.lr, cfg.std_lr),
                            "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr)}
@@ -66,6 +79,8 @@ class PPO:
         cfg = self.cfg
         with torch.no_grad():
             self.advantage(batch)
+            if cfg.advantage_norm == "batch":
+                standardise_advantage(batch)
         data = batch.reshape(-1)
         warmup = frames <= cfg.critic_warmup_batches * cfg.frames_per_batch
         keys = ("loss_critic",) if warmup else ("loss_objective", "loss_critic", "loss_entropy")

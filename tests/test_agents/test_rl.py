@@ -225,6 +225,41 @@ def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path):
     assert "loss_ref_kl" not in plain["train"][-1]
 
 
+def test_standardise_advantage_over_the_whole_batch():
+    from tensordict import TensorDict
+
+    from moto_rl.agents.ppo import standardise_advantage
+
+    adv = torch.arange(12.0).reshape(2, 6, 1) * 3 + 5
+    td = TensorDict({"advantage": adv.clone(), "value_target": adv.clone()}, batch_size=[2, 6])
+    standardise_advantage(td)
+    assert td["advantage"].shape == adv.shape and torch.equal(td["value_target"], adv)
+    assert abs(float(td["advantage"].mean())) < 1e-6 and abs(float(td["advantage"].std()) - 1) < 1e-6
+
+
+@pytest.mark.parametrize("mode", ["minibatch", "batch", "none"])
+def test_advantage_norm_decides_what_the_clipped_objective_sees(assets, tmp_path, mode):
+    """--ppo.advantage_norm: torchrl standardises each minibatch ('minibatch'), or the update
+    standardises the whole batch once ('batch'), or the raw GAE advantages reach the loss ('none')."""
+    from moto_rl.agents.loop import RLRun
+    from moto_rl.agents.train import demo_clips
+    from moto_rl.prior import MotoPrior
+
+    cfg = config(assets, tmp_path / mode, "ppo", frames=16,
+                 ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, advantage_norm=mode))
+    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
+    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    loss = run_.algo.loss
+    assert loss.normalize_advantage == (mode == "minibatch")
+    seen, forward = [], loss.forward
+    loss.forward = lambda td: (seen.append(td["advantage"].detach().clone()), forward(td))[1]
+    report = run_.fit()
+    assert np.isfinite(report["train"][-1]["loss_objective"])
+    first_epoch = torch.cat(seen[:2])  # 16 frames, minibatches of 8: the first epoch sees each frame once
+    standardised = abs(float(first_epoch.mean())) < 1e-5 and abs(float(first_epoch.std()) - 1) < 1e-4
+    assert standardised == (mode == "batch"), (mode, first_epoch.mean(), first_epoch.std())
+
+
 def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     """--algo bc: PPO's number of optimizer steps per batch on the imitation term alone, virtual
     frames (the collector is never built), evaluations on the same cadence."""
@@ -350,6 +385,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
     (["--ppo.critic_warmup_batches", "-1"], "ppo critic_warmup_batches must be >= 0, got -1"),
     (["--ppo.ref_kl_coeff", "-0.1"], "ppo ref_kl_coeff must be >= 0, got -0.1"),
+    (["--ppo.advantage_norm", "episode"], "ppo advantage_norm must be one of ('minibatch', 'batch', 'none'), got 'episode'"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
     (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
