@@ -99,7 +99,10 @@ class PPO:
                     terms["loss_ref_kl"] = cfg.ref_kl_coeff * kl_divergence(self.loss.last_dist, ref).mean()
                 metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
                                               list(self.optimizers.values()), cfg.max_grad_norm)
-                means.add({**metrics, "entropy": float(out["entropy"]) if "entropy" in out.keys() else 0.0})
+                # how far each step moves the policy from the one that collected the batch
+                moved = {k: float(out[k]) for k in ("clip_fraction", "kl_approx") if k in out.keys()}
+                means.add({**metrics, **moved,
+                           "entropy": float(out["entropy"]) if "entropy" in out.keys() else 0.0})
         return means.means()
 
     def extra_save(self, folder) -> None:

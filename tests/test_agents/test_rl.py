@@ -41,7 +41,8 @@ def params(run_dir):
     return MotoPolicy.from_pretrained(run_dir / "final").state_dict()
 
 
-@pytest.mark.parametrize("algo,terms", [("ppo", ["loss_objective", "loss_critic", "loss_entropy", "loss_imitation"]),
+@pytest.mark.parametrize("algo,terms", [("ppo", ["loss_objective", "loss_critic", "loss_entropy", "loss_imitation",
+                                                 "clip_fraction", "kl_approx"]),
                                         ("sac", ["loss_actor", "loss_qvalue", "loss_alpha", "loss_imitation"])])
 def test_one_update_has_every_loss_term_and_moves_the_policy(assets, tmp_path, algo, terms):
     report = run(config(assets, tmp_path / algo, algo, frames=16))
