@@ -100,6 +100,10 @@ class PPOConfig(OptimConfig):
     ref_kl_coeff: float = field(default=0.0, metadata={"help": "weight of KL(policy || the policy RL started "
                                                                "from) on each minibatch's frames: an anchor "
                                                                "against drift where the demos are not; 0 = off"})
+    target_kl: float = field(default=0.0, metadata={"help": "stop a batch's RL steps once a minibatch's "
+                                                             "approximate KL to the collecting policy exceeds "
+                                                             "1.5 x this (the critic and the imitation term "
+                                                             "keep their steps); 0 = off"})
     advantage_norm: str = field(default="minibatch", metadata={"help": "how advantages are scaled: 'minibatch' "
                                                                    "(torchrl's default: mean 0, std 1 per "
                                                                    "minibatch), 'batch' (once over the whole "
@@ -110,6 +114,8 @@ class PPOConfig(OptimConfig):
         super().__post_init__()
         if self.ref_kl_coeff < 0:
             raise ValueError(f"ppo ref_kl_coeff must be >= 0, got {self.ref_kl_coeff}")
+        if self.target_kl < 0:
+            raise ValueError(f"ppo target_kl must be >= 0, got {self.target_kl}")
         if self.advantage_norm not in ADVANTAGE_NORMS:
             raise ValueError(f"ppo advantage_norm must be one of {ADVANTAGE_NORMS}, got {self.advantage_norm!r}")
         if self.critic_warmup_batches < 0:

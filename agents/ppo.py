@@ -9,6 +9,10 @@ own frames (the standard guard of RL fine-tuning against a learned reward, as in
 copy of the actor as it was when RL began gives each batch's reference action distribution once,
 before the epochs, and the current distribution is the one the clipped objective just built.
 
+With ``target_kl`` k > 0 a batch's RL steps stop once a minibatch's approximate KL to the
+collecting policy exceeds 1.5 k (Stable-Baselines3's and Spinning Up's early stop); its remaining
+steps train the critic and the imitation term only, so imitation keeps its number of steps.
+
 ``advantage_norm`` picks how advantages are scaled: torchrl's per-minibatch standardisation
 (``minibatch``, the default), one standardisation over the whole batch (``batch``), or none
 (``none``). Standardised advantages make every step full-size whatever the reward says: with a
@@ -31,14 +35,20 @@ from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imita
 
 
 REF_CHUNK = 100  # frames per pass of the frozen reference actor
+RL_TERMS = ("loss_objective", "loss_critic", "loss_entropy")
+KL_STOP = 1.5  # target_kl's tolerance, as in Stable-Baselines3 and Spinning Up
 
 
 class _ClipPPOLoss(ClipPPOLoss):
-    """``ClipPPOLoss`` that keeps the current policy's distribution of its last call."""
+    """``ClipPPOLoss`` that keeps the current policy's distribution of its last call and the KL
+    from the collecting policy, estimated as Stable-Baselines3 does (``(r - 1) - log r``, never
+    negative, where torchrl's ``kl_approx`` is the mean log-ratio, which can be)."""
 
     def _log_weight(self, tensordict, adv_shape):
         out = super()._log_weight(tensordict, adv_shape)
         self.last_dist = out[1]
+        with torch.no_grad():
+            self.last_approx_kl = float(torch.mean(torch.expm1(out[0]) - out[0]))
         return out
 
 
@@ -83,25 +93,28 @@ class PPO:
                 standardise_advantage(batch)
         data = batch.reshape(-1)
         warmup = frames <= cfg.critic_warmup_batches * cfg.frames_per_batch
-        keys = ("loss_critic",) if warmup else ("loss_objective", "loss_critic", "loss_entropy")
         anchored = self.reference is not None and not warmup
         if anchored:
             self._reference(data)
         means = MeanMetrics()
+        rl_on = not warmup
         for _ in range(cfg.epochs):
             perm = torch.randperm(data.shape[0])
             for s in range(0, data.shape[0], cfg.minibatch_size):
                 mb = data[perm[s:s + cfg.minibatch_size]]
                 out = self.loss(mb)
-                terms = {k: out[k] for k in keys}
-                if anchored:
+                approx_kl = self.loss.last_approx_kl
+                if rl_on and cfg.target_kl and approx_kl > KL_STOP * cfg.target_kl:
+                    rl_on = False  # this batch's remaining steps: critic and imitation only
+                terms = {k: out[k] for k in (RL_TERMS if rl_on else ("loss_critic",))}
+                if anchored and rl_on:
                     ref = Independent(Normal(mb["ref_loc"], mb["ref_scale"]), 1)
                     terms["loss_ref_kl"] = cfg.ref_kl_coeff * kl_divergence(self.loss.last_dist, ref).mean()
                 metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
                                               list(self.optimizers.values()), cfg.max_grad_norm)
                 # how far each step moves the policy from the one that collected the batch
-                moved = {k: float(out[k]) for k in ("clip_fraction", "kl_approx") if k in out.keys()}
-                means.add({**metrics, **moved,
+                means.add({**metrics, "approx_kl": approx_kl, "clip_fraction": float(out["clip_fraction"]),
+                           "rl_step_fraction": float(rl_on),
                            "entropy": float(out["entropy"]) if "entropy" in out.keys() else 0.0})
         return means.means()
 

@@ -51,16 +51,16 @@ def step_with_imitation(terms: dict[str, torch.Tensor], imitation, policy: nn.Mo
 
 
 class MeanMetrics:
-    """Averages the metrics of the update steps of one batch."""
+    """Averages the metrics of the update steps of one batch, each over the steps that had it."""
 
     def __init__(self) -> None:
         self.sums: dict[str, float] = {}
-        self.count = 0
+        self.counts: dict[str, int] = {}
 
     def add(self, metrics: dict[str, float]) -> None:
         for k, v in metrics.items():
             self.sums[k] = self.sums.get(k, 0.0) + v
-        self.count += 1
+            self.counts[k] = self.counts.get(k, 0) + 1
 
     def means(self) -> dict[str, float]:
-        return {k: v / self.count for k, v in self.sums.items()}
+        return {k: v / self.counts[k] for k, v in self.sums.items()}

@@ -42,7 +42,7 @@ def params(run_dir):
 
 
 @pytest.mark.parametrize("algo,terms", [("ppo", ["loss_objective", "loss_critic", "loss_entropy", "loss_imitation",
-                                                 "clip_fraction", "kl_approx"]),
+                                                 "clip_fraction", "approx_kl"]),
                                         ("sac", ["loss_actor", "loss_qvalue", "loss_alpha", "loss_imitation"])])
 def test_one_update_has_every_loss_term_and_moves_the_policy(assets, tmp_path, algo, terms):
     report = run(config(assets, tmp_path / algo, algo, frames=16))
@@ -261,6 +261,20 @@ def test_advantage_norm_decides_what_the_clipped_objective_sees(assets, tmp_path
     assert standardised == (mode == "batch"), (mode, first_epoch.mean(), first_epoch.std())
 
 
+def test_target_kl_stops_the_rl_steps_and_keeps_imitation(assets, tmp_path):
+    """--ppo.target_kl: once a minibatch's approximate KL passes 1.5 x the target, the batch's
+    remaining steps drop the clipped objective (critic and imitation only)."""
+    free = run(config(assets, tmp_path / "free", "ppo", frames=16))
+    tight = run(config(assets, tmp_path / "tight", "ppo", frames=16,
+                       ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, target_kl=1e-9)))
+    assert free["train"][0]["rl_step_fraction"] == 1.0
+    row = tight["train"][0]
+    assert row["rl_step_fraction"] < 1.0 and row["approx_kl"] > 1.5e-9 and np.isfinite(row["loss_imitation"])
+    before, after = MotoPolicy.from_pretrained(assets / "policy").state_dict(), params(tmp_path / "tight")
+    assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("gpt.arm_head"))
+    assert any(not torch.equal(params(tmp_path / "free")[k], after[k]) for k in after)
+
+
 def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     """--algo bc: PPO's number of optimizer steps per batch on the imitation term alone, virtual
     frames (the collector is never built), evaluations on the same cadence."""
@@ -386,6 +400,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
     (["--ppo.critic_warmup_batches", "-1"], "ppo critic_warmup_batches must be >= 0, got -1"),
     (["--ppo.ref_kl_coeff", "-0.1"], "ppo ref_kl_coeff must be >= 0, got -0.1"),
+    (["--ppo.target_kl", "-0.01"], "ppo target_kl must be >= 0, got -0.01"),
     (["--ppo.advantage_norm", "episode"], "ppo advantage_norm must be one of ('minibatch', 'batch', 'none'), got 'episode'"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
