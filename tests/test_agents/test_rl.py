@@ -41,6 +41,16 @@ def params(run_dir):
     return MotoPolicy.from_pretrained(run_dir / "final").state_dict()
 
 
+def rl_run(cfg):
+    """The ``RLRun`` that ``run(cfg)`` builds, for tests that look inside it before fitting."""
+    from moto_rl.agents.loop import RLRun
+    from moto_rl.agents.train import demo_clips
+    from moto_rl.prior import MotoPrior
+
+    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
+    return RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+
+
 @pytest.mark.parametrize("algo,terms", [("ppo", ["loss_objective", "loss_critic", "loss_entropy", "loss_imitation",
                                                  "clip_fraction", "approx_kl"]),
                                         ("sac", ["loss_actor", "loss_qvalue", "loss_alpha", "loss_imitation"])])
@@ -169,14 +179,9 @@ def test_critic_warmup_and_time_left_in_a_run(assets, tmp_path):
     """--ppo.critic_warmup_batches 1: the first batch trains the critic (and the imitation term)
     only; from the second on PPO's objective is back. --critic-time: the critic reads one more
     input than the simulator state."""
-    from moto_rl.agents.loop import RLRun
-    from moto_rl.agents.train import demo_clips
-    from moto_rl.prior import MotoPrior
-
     cfg = config(assets, tmp_path / "warm", "ppo", critic_time=True,
                  ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, critic_warmup_batches=1))
-    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
-    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    run_ = rl_run(cfg)
     state_dim = run_.env.seeded.observation_space["state"].shape[0]
     assert run_.env.torchrl.observation_spec["observation"].shape[-1] == state_dim + 1
     run_.env.close()
@@ -189,13 +194,8 @@ def test_critic_warmup_and_time_left_in_a_run(assets, tmp_path):
 def test_reward_span_last_pays_the_last_window_only(assets, tmp_path):
     """--reward_span last: with 8-step episodes, dt 2 and 3-pair windows the 4 pairs are chunked
     1-3 | 4, so MotoReward pays pair 4 (env step 8) only."""
-    from moto_rl.agents.loop import RLRun
-    from moto_rl.agents.train import demo_clips
-    from moto_rl.prior import MotoPrior
-
     cfg = config(assets, tmp_path / "span", "ppo", reward_span="last")
-    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
-    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    run_ = rl_run(cfg)
     assert run_.env.moto.pay_from == 4
     run_.env.close()
     report = run(cfg)
@@ -206,15 +206,10 @@ def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path):
     """--ppo.ref_kl_coeff: every update pays KL(policy || start policy) on its frames; the
     reference is a frozen copy of the start, so it is 0 until the policy moves and the reference's
     weights never change."""
-    from moto_rl.agents.loop import RLRun
-    from moto_rl.agents.train import demo_clips
-    from moto_rl.prior import MotoPrior
-
     cfg = config(assets, tmp_path / "kl", "ppo", ppo=ANCHORED)
-    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
-    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    run_ = rl_run(cfg)
     reference = run_.algo.reference
-    assert reference.policy is not policy and not any(p.requires_grad for p in reference.parameters())
+    assert reference.policy is not run_.policy and not any(p.requires_grad for p in reference.parameters())
     before = {k: v.clone() for k, v in reference.state_dict().items()}
     report = run_.fit()
     first, second = report["train"]
@@ -242,14 +237,9 @@ def test_standardise_advantage_over_the_whole_batch():
 def test_advantage_norm_decides_what_the_clipped_objective_sees(assets, tmp_path, mode):
     """--ppo.advantage_norm: torchrl standardises each minibatch ('minibatch'), or the update
     standardises the whole batch once ('batch'), or the raw GAE advantages reach the loss ('none')."""
-    from moto_rl.agents.loop import RLRun
-    from moto_rl.agents.train import demo_clips
-    from moto_rl.prior import MotoPrior
-
     cfg = config(assets, tmp_path / mode, "ppo", frames=16,
                  ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, advantage_norm=mode))
-    policy, prior = MotoPolicy.from_pretrained(cfg.policy), MotoPrior.from_pretrained(cfg.prior)
-    run_ = RLRun(cfg, policy, prior, demo_clips(cfg, policy, prior))
+    run_ = rl_run(cfg)
     loss = run_.algo.loss
     assert loss.normalize_advantage == (mode == "minibatch")
     seen, forward = [], loss.forward
