@@ -4,7 +4,10 @@
 suite: metaworld
 tasks: all
 heldout_tasks: button-press-wall,door-close,faucet-close,plate-slide-back-side,window-close
-policies: expert:25,noisy:10,random:5
+# Moto-GPT trains on 50 expert episodes per task; the shipped tokenizer was trained on the first 25
+# (seeds 0-24): to regenerate it exactly, first run with --policies expert:25,noisy:10,random:5
+# --stop_after tokenizer, then with this file as it is (collect adds experts 25-49, README).
+policies: expert:50,noisy:10,random:5
 collect:
   frame_step: 2
   image_size: 64

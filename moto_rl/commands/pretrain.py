@@ -82,6 +82,11 @@ def _done(stage_dir: Path) -> bool:
     return (stage_dir / "DONE").is_file()
 
 
+def _collect_plan(stage_dir: Path) -> dict:
+    """The plan a finished collect stage recorded in its DONE file."""
+    return json.loads((stage_dir / "DONE").read_text())
+
+
 def _mark(stage_dir: Path, info: dict) -> None:
     atomic_write_text(stage_dir / "DONE", json.dumps(info, indent=2, default=str))
 
@@ -107,14 +112,17 @@ def run(cfg: PretrainConfig) -> Path:
     last = STAGES.index(cfg.stop_after)
     logger.info("pretrain %s: %d tasks (%d held out: %s) -> %s", cfg.suite, len(tasks), len(heldout), heldout, out)
 
-    # 1. collect (held-out tasks are collected too: the ranking benchmark and evals use them)
+    # 1. collect (held-out tasks are collected too: the ranking benchmark and evals use them). Done
+    # means done for this plan: a rerun with more episodes collects what is missing (collect skips
+    # episodes already on disk), while finished training stages stay as they are.
     stage = out / "collect"
-    if not _done(stage):
+    plan = {"data": str(data), "policies": cfg.policies, "tasks": tasks}
+    if not _done(stage) or _collect_plan(stage) != plan:
         for policy, n in cfg.policy_plan:
             c = CollectConfig(**{**asdict(cfg.collect), "task": ",".join(tasks), "policy": policy,
                                  "episodes": n, "out": str(data)})
             collect(c)
-        _mark(stage, {"data": str(data), "policies": cfg.policies, "tasks": tasks})
+        _mark(stage, plan)
     if last == 0:
         return out
 

@@ -12,13 +12,20 @@ from moto_rl.data.dataset import load_episodes
 @pytest.fixture(scope="module")
 def smoke_prior(tmp_path_factory):
     out = tmp_path_factory.mktemp("pretrain")
-    cfg = load_config(P.PretrainConfig, "pretrain/smoke", {"out": str(out), "stop_after": "tokenizer"})
+    # first a smaller collection plan, as the shipped prior's recipe does (its tokenizer saw fewer
+    # expert episodes than its Moto-GPT), stopping after the tokenizer
+    cfg = load_config(P.PretrainConfig, "pretrain/smoke",
+                      {"out": str(out), "stop_after": "tokenizer", "policies": "expert:1,random:1"})
     P.run(cfg)
     assert (out / "tokenizer" / "DONE").is_file() and not (out / "gpt").exists()
+    assert len(load_episodes(out / "data", tasks=["reach"], policies=["expert"])) == 1
     stamp = (out / "tokenizer" / "DONE").stat().st_mtime_ns
     cfg = load_config(P.PretrainConfig, "pretrain/smoke", {"out": str(out)})
     prior_dir = P.run(cfg)
     assert (out / "tokenizer" / "DONE").stat().st_mtime_ns == stamp  # finished stages are skipped
+    # ... but the changed plan (expert:2) collected the missing episodes, which Moto-GPT trained on
+    assert len(load_episodes(out / "data", tasks=["reach"], policies=["expert"])) == 2
+    assert json.loads((out / "collect" / "DONE").read_text())["policies"] == "expert:2,random:1"
     return out, prior_dir
 
 
