@@ -55,6 +55,10 @@ def test_shipped_presets_load():
 
     cfg = load_config(CollectConfig, "collect")
     assert cfg.frame_step >= 1
+    from moto_rl.training.tokenizer_train import TokenizerTrainConfig
+
+    tok = load_config(TokenizerTrainConfig, "tokenizer/metaworld-fsq")  # every key valid
+    assert (tok.model.quantizer, tok.optim.lr, tok.train.steps) == ("fsq", 0.0012, 4500)
     with pytest.raises(ValueError, match="not found; available presets"):
         find_preset("nope")
 
