@@ -228,6 +228,11 @@ def main() -> None:
         pairs = args.steps // prior.dt
         rs = prior.info.reward_score
         window, n = prior.gpt.config.sequence_length, len(scored[rs][0])
+        windows = range(0, n, window)  # first pair of each reward window
+        s_windows = [span_scores(scored[rs], lo, lo + window) for lo in windows]  # the start's, scored once
+
+        def window_label(lo: int) -> str:
+            return f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}"
 
         def window_return(v: np.ndarray, lo: int) -> float:
             """Mean return of the window starting at pair ``lo`` from its per-episode mean pair values."""
@@ -243,18 +248,14 @@ def main() -> None:
                   f"failed {means['failed']:.3f}")
             if score == prior.info.reward_score:
                 print(f"  per reward window ({window} pairs = {window * prior.dt} env steps): "
-                      + "  ".join(f"steps {w * window * prior.dt}-{min((w + 1) * window, n) * prior.dt}: "
-                                  f"AUC {auc(v[ok], v[~ok]):.2f}"
-                                  for w, v in enumerate(span_scores(scored[score], lo, lo + window)
-                                                        for lo in range(0, n, window))))
+                      + "  ".join(f"{window_label(lo)}: AUC {auc(v[ok], v[~ok]):.2f}"
+                                  for lo, v in zip(windows, s_windows)))
                 print(f"RESULT reward_auc_{Path(m).name.replace('-', '_')}{suffix} {a:.3f}")
         s_ok = span_scores(scored[rs])[ok]  # the start policy's successes, overall and per window, scored once
-        windows = range(0, n, window)
-        s_windows = [span_scores(scored[rs], lo, lo + window) for lo in windows]
         s_ok_windows = [v[ok] for v in s_windows]
         if against:  # what each window paid the start policy, to read the against policies' returns by
             print("  start policy's mean return per reward window (all / succeeded / failed): " + "  ".join(
-                f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}: {window_return(v, lo):.3f} / "
+                f"{window_label(lo)}: {window_return(v, lo):.3f} / "
                 f"{window_return(v[ok], lo):.3f} / {window_return(v[~ok], lo):.3f}" for lo, v in zip(windows, s_windows)))
         for i, (p, other) in enumerate(against.items()):
             o_res = per_pair([f for f, _ in other], prior, args.task, args.context, args.window, cap)[rs]
@@ -262,8 +263,7 @@ def main() -> None:
             print(f"{m} against {p}: sampled success {o_ok.mean():.3f}, mean return {o.mean() * pairs:.3f}; "
                   f"AUC of its episodes over the start policy's successes {auc(o, s_ok):.3f} "
                   f"(its failed episodes only: {auc(o[~o_ok], s_ok):.3f})")
-            per_window = [f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}: AUC "
-                          f"{auc(o_win, s_win):.2f}, mean return {window_return(o_win, lo):.3f}"
+            per_window = [f"{window_label(lo)}: AUC {auc(o_win, s_win):.2f}, mean return {window_return(o_win, lo):.3f}"
                           for lo, s_win, o_win in zip(windows, s_ok_windows,
                                                       (span_scores(o_res, lo, lo + window) for lo in windows))]
             print("  per reward window, its episodes over the start policy's successes: " + "  ".join(per_window))
