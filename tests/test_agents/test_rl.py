@@ -262,7 +262,8 @@ def test_target_kl_stops_the_rl_steps_and_keeps_imitation(assets, tmp_path):
     assert row["rl_step_fraction"] < 1.0 and row["approx_kl"] > 1.5e-9 and np.isfinite(row["loss_imitation"])
     before, after = MotoPolicy.from_pretrained(assets / "policy").state_dict(), params(tmp_path / "tight")
     assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("gpt.arm_head"))
-    assert any(not torch.equal(params(tmp_path / "free")[k], after[k]) for k in after)
+    free_params = params(tmp_path / "free")
+    assert any(not torch.equal(free_params[k], after[k]) for k in after)
 
 
 def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
