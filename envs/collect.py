@@ -25,7 +25,8 @@ logger = logging.getLogger(__name__)
 class CollectConfig:
     task: str = field(default="drawer-open", metadata={"help": "task name(s), comma-separated, or 'all' (Meta-World) / 'dmc'"})
     episodes: int = field(default=10, metadata={"help": "episodes per task and policy"})
-    policy: str = field(default="expert", metadata={"help": "expert|noisy|random|noisy-random, comma-separated"})
+    policy: str = field(default="expert", metadata={
+        "help": "comma-separated; Meta-World: expert|noisy|perturbed|random, dm_control: noisy-random|random"})
     out: str = field(default="data/episodes", metadata={"help": "dataset folder"})
     seed: int = field(default=0, metadata={"help": "episode i uses env seed seed+i"})
     frame_step: int = field(default=2, metadata={"help": "store a frame every k env steps"})
