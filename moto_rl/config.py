@@ -90,6 +90,11 @@ def _coerce(value: Any, tp: Any, name: str) -> Any:
         return str(value)
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if tp is float and isinstance(value, str):
+        try:  # YAML 1.1 reads exponents without a dot ("1e-5") as strings
+            return float(value)
+        except ValueError:
+            pass
     if tp is int and isinstance(value, float) and value.is_integer():
         return int(value)
     if tp in (int, float, bool) and not isinstance(value, tp):

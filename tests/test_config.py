@@ -40,6 +40,16 @@ def test_type_errors_and_validation():
         load_config(Outer, overrides={"steps": -1})
 
 
+def test_exponent_without_a_dot_is_a_float(tmp_path):
+    # YAML 1.1 (PyYAML) reads "1e-5" as a string; a float field takes it, a non-number still fails
+    preset = tmp_path / "p.yaml"
+    preset.write_text("model:\n  lr: 1e-5\n")
+    assert load_config(Outer, preset=str(preset)).model.lr == 1e-5
+    assert load_config(Outer, overrides=parse_overrides(["model.lr=3E-4"])).model.lr == 3e-4
+    with pytest.raises(ValueError, match="'model.lr' must be float, got 'fast'"):
+        load_config(Outer, overrides={"model.lr": "fast"})
+
+
 def test_cli_flags(tmp_path):
     preset = tmp_path / "p.yaml"
     preset.write_text("steps: 5\nmodel:\n  lr: 0.5\n")
