@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -92,9 +93,11 @@ def _coerce(value: Any, tp: Any, name: str) -> Any:
         return float(value)
     if tp is float and isinstance(value, str):
         try:  # YAML 1.1 reads exponents without a dot ("1e-5") as strings
-            return float(value)
+            number = float(value)
         except ValueError:
-            pass
+            number = math.nan
+        if math.isfinite(number):  # "nan" / "inf" stay errors, as before this coercion
+            return number
     if tp is int and isinstance(value, float) and value.is_integer():
         return int(value)
     if tp in (int, float, bool) and not isinstance(value, tp):

@@ -48,6 +48,8 @@ def test_exponent_without_a_dot_is_a_float(tmp_path):
     assert load_config(Outer, overrides=parse_overrides(["model.lr=3E-4"])).model.lr == 3e-4
     with pytest.raises(ValueError, match="'model.lr' must be float, got 'fast'"):
         load_config(Outer, overrides={"model.lr": "fast"})
+    with pytest.raises(ValueError, match="'model.lr' must be float, got 'nan'"):
+        load_config(Outer, overrides={"model.lr": "nan"})
 
 
 def test_cli_flags(tmp_path):
