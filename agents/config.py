@@ -196,6 +196,13 @@ class TrainConfig:
                                                                      "this top fraction of the last 64 join the "
                                                                      "imitation term's demos; 0 = off"})
     self_imitation_keep: int = field(default=32, metadata={"help": "self-imitation: most rollouts kept (oldest dropped)"})
+    self_imitation_start: int = field(default=0, metadata={"help": "self-imitation: episodes ranked before any is "
+                                                                   "kept (64 = a threshold from a full ranking "
+                                                                   "window); 0 = from the first batch"})
+    self_imitation_demo_share: float = field(default=0.0, metadata={"help": "self-imitation: share of each imitation "
+                                                                            "batch drawn from the demos once rollouts "
+                                                                            "are kept; 0 = uniform over demo and "
+                                                                            "kept samples"})
     action_std: float = field(default=0.0, metadata={"help": "exploration noise at the start of RL: the Gaussian actor's "
                                                              "std per action dimension (the policy's log_std is set "
                                                              "to its log); 0 = keep the policy's (0.3 after "
@@ -244,6 +251,13 @@ class TrainConfig:
             raise ValueError(f"self-imitation learns from rollouts: use --algo ppo or sac, not {self.algo}")
         if self.self_imitation_top and not self.imitation.active:
             raise ValueError("self-imitation trains through the imitation term: give it a weight (--bc-weight > 0)")
+        if self.self_imitation_start < 0:
+            raise ValueError(f"self_imitation_start must be >= 0 episodes, got {self.self_imitation_start}")
+        if not 0 <= self.self_imitation_demo_share < 1:
+            raise ValueError(f"self_imitation_demo_share must be in [0, 1), got {self.self_imitation_demo_share}")
+        if (self.self_imitation_start or self.self_imitation_demo_share) and not self.self_imitation_top:
+            raise ValueError("self_imitation_start and self_imitation_demo_share shape self-imitation: turn it on "
+                             "with --self-imitation-top")
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints", "self_imitation_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -27,7 +27,7 @@ class ImitationTerm:
         w, mw = self.cfg.weight_at(frames), self.cfg.motion_weight
         if self.clips is None or (w == 0 and mw == 0):
             return None, {"bc_weight": w}
-        idx = torch.randint(0, len(self.clips), (self.cfg.batch_size,), generator=self.generator).tolist()
+        idx = self.clips.sample(self.cfg.batch_size, self.generator)
         with policy_autocast(policy, self.precision):
             out = policy.demo_forward(self.clips.get(idx), self.generator)
         c = policy.gpt.config

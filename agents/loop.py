@@ -71,7 +71,8 @@ def make_self_imitation(cfg: TrainConfig, clips: DemoClips, prior, task: str,
                 (lambda eps: [tokenize_episode(prior.tokenizer, ep, prior.dt) for ep in eps]))
     frame_step = int(clips.episodes[0].meta.get("frame_step", 1))
     return SelfImitation(clips, cfg.self_imitation_top, cfg.self_imitation_keep, frame_step,
-                         {"task": task, "instruction": instruction}, tokenize)
+                         {"task": task, "instruction": instruction}, tokenize, start=cfg.self_imitation_start,
+                         demo_share=cfg.self_imitation_demo_share)
 
 
 class RLRun:

@@ -10,6 +10,12 @@ the action space, as the env executed them), and the imitation term trains on th
 kept episodes alike (uniformly over their samples; at most ``keep`` episodes, the oldest dropped).
 Selection sees the reward only, never ``success``; the kept episodes' true success rate is logged
 (``sil_kept_success``) to show how well the reward filters.
+
+Two guards against the first kept rollouts outnumbering a few demos (from a 3-demo start, the
+first 4-8 kept episodes pulled success down, ``benchmarks/RESULTS.md``): ``start`` keeps nothing
+until that many episodes have been ranked (64 = a threshold from a full window), and
+``demo_share`` draws that share of every imitation batch from the demos whatever the number of
+kept episodes (0 = uniform over all samples, as above).
 """
 from __future__ import annotations
 
@@ -26,15 +32,23 @@ RANK_WINDOW = 64  # episodes whose returns set the selection threshold
 
 class SelfImitation:
     def __init__(self, demos: DemoClips, top: float, keep: int, frame_step: int, meta: dict[str, Any],
-                 tokenize=None):
+                 tokenize=None, start: int = 0, demo_share: float = 0.0):
         """``demos``: the imitation term's expert clips; ``frame_step``: env steps between stored
         frames (the demos'); ``meta``: task and instruction of the kept episodes; ``tokenize``:
-        episodes -> motion ids (the prior's tokenizer), or None when the policy predicts none."""
+        episodes -> motion ids (the prior's tokenizer), or None when the policy predicts none;
+        ``start``: episodes ranked before any is kept; ``demo_share``: share of each imitation
+        batch drawn from the demos (0 = uniform over demo and kept samples)."""
         if not 0 < top < 1:
             raise ValueError(f"self-imitation top fraction must be in (0, 1), got {top}")
+        if start < 0:
+            raise ValueError(f"self-imitation start must be >= 0 episodes, got {start}")
+        if not 0 <= demo_share < 1:
+            raise ValueError(f"self-imitation demo share must be in [0, 1), got {demo_share}")
         self.demos, self.top, self.keep, self.frame_step = demos, top, keep, frame_step
+        self.start, self.demo_share = start, demo_share
         self.meta, self.tokenize = {**meta, "policy": "self", "frame_step": frame_step}, tokenize
         self.returns: list[float] = []
+        self.ranked = 0  # episodes ranked so far (``returns`` holds the last RANK_WINDOW)
         self.episodes: list[Episode] = []
         self.ids: list[np.ndarray] = []
 
@@ -44,8 +58,9 @@ class SelfImitation:
         nxt = batch["next"]
         rets = nxt["reward"].reshape(-1, max_steps).sum(-1).double().numpy()
         self.returns = (self.returns + rets.tolist())[-RANK_WINDOW:]
+        self.ranked += len(rets)
         threshold = float(np.quantile(self.returns, 1 - self.top))
-        chosen = [i for i, r in enumerate(rets) if r >= threshold]
+        chosen = [i for i, r in enumerate(rets) if r >= threshold] if self.ranked >= self.start else []
         if chosen:
             pix = batch["pixels"].reshape(len(rets), max_steps, *batch["pixels"].shape[-3:]).numpy()
             last = nxt["pixels"].reshape(pix.shape)[:, -1].numpy()
@@ -75,12 +90,15 @@ class SelfImitation:
             return self.demos
         d = self.demos
         ids = None if d.ids is None else list(d.ids) + self.ids
+        if self.demo_share:
+            return SharedClips(list(d.episodes) + self.episodes, ids, d.dt, d.steps, d.chunk,
+                               first_episodes=len(d.episodes), first_share=self.demo_share)
         return DemoClips(list(d.episodes) + self.episodes, ids, d.dt, d.steps, d.chunk)
 
     # checkpoints hold tensors and plain lists only (``torch.load(weights_only=True)``)
     def state_dict(self) -> dict[str, Any]:
         eps = self.episodes
-        state: dict[str, Any] = {"returns": list(self.returns), "n": len(eps)}
+        state: dict[str, Any] = {"returns": list(self.returns), "ranked": self.ranked, "n": len(eps)}
         if eps:
             state.update(frames=torch.from_numpy(np.stack([e.frames for e in eps])),
                          actions=torch.from_numpy(np.stack([e.actions for e in eps])),
@@ -93,6 +111,7 @@ class SelfImitation:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.returns = [float(r) for r in state["returns"]]
+        self.ranked = int(state.get("ranked", len(self.returns)))  # runs saved before it was recorded
         self.episodes, self.ids = [], []
         for i in range(int(state["n"])):
             self.episodes.append(self._episode(state["frames"][i].numpy(), state["frame_index"].numpy(),
@@ -100,3 +119,23 @@ class SelfImitation:
                                                state["successes"][i].numpy()))
             if "ids" in state:
                 self.ids.append(state["ids"][i].numpy())
+
+
+class SharedClips(DemoClips):
+    """Clips whose first ``first_episodes`` episodes (the demos) fill ``first_share`` of every
+    sampled batch (rounded), the others the rest, each part uniform over its own samples."""
+
+    def __init__(self, episodes: list[Episode], ids, dt: int, steps: int, chunk: int, first_episodes: int,
+                 first_share: float):
+        super().__init__(episodes, ids, dt, steps, chunk)
+        self.first_share = first_share
+        self.n_first = sum(1 for e, _ in self.index if e < first_episodes)  # ``index`` is in episode order
+        if not 0 < self.n_first < len(self):
+            raise ValueError(f"shared clips need samples on both sides of episode {first_episodes}: "
+                             f"{self.n_first} of {len(self)}")
+
+    def sample(self, n: int, generator: torch.Generator) -> list[int]:
+        k = round(self.first_share * n)
+        first = torch.randint(0, self.n_first, (k,), generator=generator)
+        rest = torch.randint(self.n_first, len(self), (n - k,), generator=generator)
+        return torch.cat([first, rest]).tolist()

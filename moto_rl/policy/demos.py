@@ -33,6 +33,10 @@ class DemoClips:
     def __len__(self) -> int:
         return len(self.index)
 
+    def sample(self, n: int, generator: torch.Generator) -> list[int]:
+        """``n`` sample indices, uniform over every stored sample."""
+        return torch.randint(0, len(self), (n,), generator=generator).tolist()
+
     def get(self, idx: list[int]) -> dict:
         t_, c, a_dim = self.steps, self.chunk, self.act_dim
         frames, instr = [], []

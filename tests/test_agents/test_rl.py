@@ -348,8 +348,64 @@ def test_self_imitation_keeps_the_best_ranked_rollouts_whatever_their_success():
                                                 for a, b in zip(again.episodes, sil.episodes))
 
 
-def test_self_imitation_in_a_run_logs_what_it_keeps(assets, tmp_path):
-    report = run(config(assets, tmp_path / "sil", "ppo", self_imitation_top=0.5, self_imitation_keep=3))
+def _sil_batch(n: int, t: int, returns: list[float]):
+    from tensordict import TensorDict
+
+    reward = torch.zeros(n, t)
+    reward[:, -1] = torch.tensor(returns)
+    pixels = torch.zeros(n * t, 32, 32, 3, dtype=torch.uint8)
+    return TensorDict({"pixels": pixels, "action": torch.zeros(n * t, 4),
+                       "next": TensorDict({"reward": reward.reshape(-1, 1),
+                                           "success": torch.zeros(n * t, 1, dtype=torch.bool),
+                                           "pixels": pixels}, [n * t])}, [n * t])
+
+
+def test_self_imitation_start_waits_for_ranked_episodes_and_resumes_the_count():
+    import numpy as np
+
+    from moto_rl.agents.self_imitation import SelfImitation
+    from moto_rl.policy import DemoClips
+
+    demos = DemoClips([demo(s) for s in range(2)], None, dt=2, steps=2, chunk=2)
+    lo, hi = -np.ones(4, np.float32), np.ones(4, np.float32)
+    sil = SelfImitation(demos, top=0.25, keep=8, frame_step=2, meta={"task": "reach", "instruction": "reach"},
+                        start=8)
+    m = sil.add(_sil_batch(4, 8, [1.0, 5.0, 3.0, 2.0]), 8, lo, hi)
+    assert m["sil_kept_batch"] == 0 and not sil.episodes and sil.clips() is demos  # 4 ranked < 8
+    again = SelfImitation(demos, top=0.25, keep=8, frame_step=2, meta={"task": "reach", "instruction": "reach"},
+                          start=8)
+    again.load_state_dict(sil.state_dict())
+    assert again.ranked == 4
+    m = again.add(_sil_batch(4, 8, [1.0, 6.0, 3.0, 2.0]), 8, lo, hi)
+    assert m["sil_kept_batch"] == 1 and len(again.episodes) == 1  # 8 ranked: the 6.0 episode is in the top 0.25
+
+
+def test_self_imitation_demo_share_fixes_the_demos_part_of_each_batch():
+    import numpy as np
+
+    from moto_rl.agents.self_imitation import SelfImitation, SharedClips
+    from moto_rl.policy import DemoClips
+
+    demos = DemoClips([demo(s) for s in range(2)], None, dt=2, steps=2, chunk=2)
+    lo, hi = -np.ones(4, np.float32), np.ones(4, np.float32)
+    for share, kind in ((0.0, DemoClips), (0.75, SharedClips)):
+        sil = SelfImitation(demos, top=0.5, keep=64, frame_step=2, meta={"task": "reach", "instruction": "reach"},
+                            demo_share=share)
+        for _ in range(4):  # 8 kept episodes of 4 samples: they outnumber the demos' samples 4 to 1
+            sil.add(_sil_batch(4, 8, [1.0, 5.0, 3.0, 2.0]), 8, lo, hi)
+        clips = sil.clips()
+        assert type(clips) is kind and len(clips) == len(demos) + 4 * len(sil.episodes)
+        idx = clips.sample(400, torch.Generator().manual_seed(0))
+        from_demos = sum(i < len(demos) for i in idx) / len(idx)
+        if share:
+            assert from_demos == share and max(idx) < len(clips)
+        else:
+            assert from_demos < 0.4  # uniform: the kept samples dominate
+
+
+@pytest.mark.parametrize("shape", [{}, {"self_imitation_demo_share": 0.5}])
+def test_self_imitation_in_a_run_logs_what_it_keeps(assets, tmp_path, shape):
+    report = run(config(assets, tmp_path / "sil", "ppo", self_imitation_top=0.5, self_imitation_keep=3, **shape))
     rows = report["train"]
     assert all(0 <= r["sil_kept_success"] <= 1 and r["sil_buffer"] <= 3 for r in rows)
     assert rows[-1]["sil_buffer"] >= 1
@@ -401,6 +457,11 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--algo", "bc", "--action-std", "0.1"], "action_std sets the Moto actor's exploration noise"),
     (["--self-imitation-top", "0.2", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"],
      "self-imitation trains through the imitation term"),
+    (["--self-imitation-top", "0.2", "--self-imitation-demo-share", "1"],
+     "self_imitation_demo_share must be in [0, 1), got 1.0"),
+    (["--self-imitation-top", "0.2", "--self-imitation-start", "-64"],
+     "self_imitation_start must be >= 0 episodes, got -64"),
+    (["--self-imitation-start", "64"], "turn it on with --self-imitation-top"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
     from moto_rl.cli import main
