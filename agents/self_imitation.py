@@ -90,10 +90,10 @@ class SelfImitation:
             return self.demos
         d = self.demos
         ids = None if d.ids is None else list(d.ids) + self.ids
+        clips = (list(d.episodes) + self.episodes, ids, d.dt, d.steps, d.chunk)
         if self.demo_share:
-            return SharedClips(list(d.episodes) + self.episodes, ids, d.dt, d.steps, d.chunk,
-                               first_episodes=len(d.episodes), first_share=self.demo_share)
-        return DemoClips(list(d.episodes) + self.episodes, ids, d.dt, d.steps, d.chunk)
+            return SharedClips(*clips, first_episodes=len(d.episodes), first_share=self.demo_share)
+        return DemoClips(*clips)
 
     # checkpoints hold tensors and plain lists only (``torch.load(weights_only=True)``)
     def state_dict(self) -> dict[str, Any]:

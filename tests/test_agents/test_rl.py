@@ -361,8 +361,6 @@ def _sil_batch(n: int, t: int, returns: list[float]):
 
 
 def test_self_imitation_start_waits_for_ranked_episodes_and_resumes_the_count():
-    import numpy as np
-
     from moto_rl.agents.self_imitation import SelfImitation
     from moto_rl.policy import DemoClips
 
@@ -381,8 +379,6 @@ def test_self_imitation_start_waits_for_ranked_episodes_and_resumes_the_count():
 
 
 def test_self_imitation_demo_share_fixes_the_demos_part_of_each_batch():
-    import numpy as np
-
     from moto_rl.agents.self_imitation import SelfImitation, SharedClips
     from moto_rl.policy import DemoClips
 
