@@ -21,6 +21,31 @@ from moto_rl.policy import MotoPolicy
 BF16_MIN_BATCH = 8
 
 
+NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+def cpu_flags(path: str = "/proc/cpuinfo") -> set[str] | None:
+    """The CPU's feature flags from ``path``; None where it cannot be read (not Linux)."""
+    try:
+        with open(path) as f:
+            return set(f.read().split())
+    except OSError:
+        return None
+
+
+def precision_warning(precision: str, device: str, flags: set[str] | None) -> str | None:
+    """A warning for ``--precision bf16`` on a CPU without native bf16 (``flags`` lacks AMX-BF16
+    and AVX512-BF16), where autocast emulates it: ``benchmarks/precision.py`` measured a
+    forward + backward on 64 frames 20x slower than fp32 on an AVX2-only AMD EPYC. None otherwise,
+    and where the flags are unknown."""
+    if precision != "bf16" or not device.startswith("cpu") or flags is None:
+        return None
+    if flags.isdisjoint(NATIVE_BF16_FLAGS):
+        return ("--precision bf16 on a CPU without AMX-BF16 or AVX512-BF16: bf16 is emulated there and the "
+                "updates run many times slower than fp32 (benchmarks/precision.py measures it); use fp32")
+    return None
+
+
 def policy_autocast(policy: MotoPolicy, precision: str) -> torch.autocast:
     """The autocast context for the policy's forward and backward passes at ``precision``."""
     return torch.autocast(policy.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")

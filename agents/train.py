@@ -100,6 +100,7 @@ def demo_clips(cfg: TrainConfig, policy, prior):
 
 def run(cfg: TrainConfig) -> dict[str, Any]:
     from moto_rl.agents.loop import RLRun
+    from moto_rl.agents.modules import cpu_flags, precision_warning
     from moto_rl.policy import MotoPolicy
     from moto_rl.prior import MotoPrior
 
@@ -118,6 +119,8 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
     lengths = ([e.length for e in clips.episodes] if clips is not None
                else recorded_demo_lengths(cfg.demo_data, get_task(cfg.task).name))
     if msg := horizon_warning(cfg.max_steps, cfg.reward, lengths):
+        logger.warning(msg)
+    if msg := precision_warning(cfg.precision, str(policy.device), cpu_flags()):
         logger.warning(msg)
     report = RLRun(cfg, policy, prior, clips).fit()
     where = f"({Path(cfg.out) / 'report.json'}, {Path(cfg.out) / 'success.png'})"

@@ -23,7 +23,7 @@ import time
 
 import torch
 
-from moto_rl.agents.modules import policy_autocast
+from moto_rl.agents.modules import cpu_flags, policy_autocast
 
 
 def load_policy(path: str):
@@ -38,10 +38,9 @@ def load_policy(path: str):
     return MotoPolicy.from_prior(prior, tasks={"drawer-open": "open the drawer"}).eval()
 
 
-def cpu_flags() -> str:
-    try:
-        flags = open("/proc/cpuinfo").read().split()
-    except OSError:
+def describe_cpu() -> str:
+    flags = cpu_flags()
+    if flags is None:
         return "unknown"
     return ",".join(f for f in ("amx_bf16", "avx512_bf16", "avx512f", "avx2") if f in flags) or "none"
 
@@ -90,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
     with torch.no_grad():
         loc32, _ = loc_scale("fp32", 64)
         loc16, _ = loc_scale("bf16", 64)
-    print(f"cpu flags: {cpu_flags()}; torch {torch.__version__}; threads {args.threads}")
+    print(f"cpu flags: {describe_cpu()}; torch {torch.__version__}; threads {args.threads}")
     for c in cases:
         m = {p: statistics.median(times[(c, p)]) for p in precisions}
         print(f"{c:10s} fp32 {m['fp32'] * 1e3:8.1f} ms   bf16 {m['bf16'] * 1e3:8.1f} ms   "

@@ -484,6 +484,21 @@ def test_bf16_autocast_keeps_the_actor_close_and_fp32(assets, tmp_path):
     assert all(torch.isfinite(torch.tensor(report["train"][-1][k])) for k in ("loss_actor", "loss_imitation"))
 
 
+def test_bf16_on_a_cpu_without_native_bf16_warns(tmp_path):
+    from moto_rl.agents.modules import cpu_flags, precision_warning
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor : 0\nflags : fpu sse2 avx2 fma\n")
+    avx2 = cpu_flags(str(info))
+    assert {"avx2", "fma"} <= avx2 and cpu_flags(str(tmp_path / "missing")) is None
+    assert "without AMX-BF16 or AVX512-BF16" in precision_warning("bf16", "cpu", avx2)
+    assert precision_warning("bf16", "cpu", avx2 | {"amx_bf16"}) is None
+    assert precision_warning("bf16", "cpu", avx2 | {"avx512_bf16"}) is None
+    assert precision_warning("fp32", "cpu", avx2) is None
+    assert precision_warning("bf16", "cuda:0", avx2) is None  # GPUs have bf16
+    assert precision_warning("bf16", "cpu", None) is None  # flags unknown: no guess
+
+
 def test_unknown_task_is_named(tmp_path):
     with pytest.raises(ValueError, match="drawer-opne"):
         run(TrainConfig(task="drawer-opne", out=str(tmp_path)))
