@@ -36,9 +36,9 @@ def cpu_flags(path: str = "/proc/cpuinfo") -> set[str] | None:
 def precision_warning(precision: str, device: str, flags: set[str] | None) -> str | None:
     """A warning for ``--precision bf16`` on a CPU without native bf16 (``flags`` lacks AMX-BF16
     and AVX512-BF16), where autocast emulates it: ``benchmarks/precision.py`` measured a
-    forward + backward on 64 frames 20x slower than fp32 on an AVX2-only AMD EPYC. None otherwise,
-    and where the flags are unknown."""
-    if precision != "bf16" or not device.startswith("cpu") or flags is None:
+    forward + backward on 64 frames 20x slower than fp32 on an AVX2-only AMD EPYC. ``device`` is a
+    ``torch.device.type`` (``"cpu"``, ``"cuda"``). None otherwise, and where the flags are unknown."""
+    if precision != "bf16" or device != "cpu" or flags is None:
         return None
     if flags.isdisjoint(NATIVE_BF16_FLAGS):
         return ("--precision bf16 on a CPU without AMX-BF16 or AVX512-BF16: bf16 is emulated there and the "

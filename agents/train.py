@@ -120,7 +120,7 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
                else recorded_demo_lengths(cfg.demo_data, get_task(cfg.task).name))
     if msg := horizon_warning(cfg.max_steps, cfg.reward, lengths):
         logger.warning(msg)
-    if msg := precision_warning(cfg.precision, str(policy.device), cpu_flags()):
+    if msg := precision_warning(cfg.precision, policy.device.type, cpu_flags()):
         logger.warning(msg)
     report = RLRun(cfg, policy, prior, clips).fit()
     where = f"({Path(cfg.out) / 'report.json'}, {Path(cfg.out) / 'success.png'})"

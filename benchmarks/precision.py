@@ -23,7 +23,7 @@ import time
 
 import torch
 
-from moto_rl.agents.modules import cpu_flags, policy_autocast
+from moto_rl.agents.modules import NATIVE_BF16_FLAGS, cpu_flags, policy_autocast
 
 
 def load_policy(path: str):
@@ -42,7 +42,7 @@ def describe_cpu() -> str:
     flags = cpu_flags()
     if flags is None:
         return "unknown"
-    return ",".join(f for f in ("amx_bf16", "avx512_bf16", "avx512f", "avx2") if f in flags) or "none"
+    return ",".join(f for f in (*NATIVE_BF16_FLAGS, "avx512f", "avx2") if f in flags) or "none"
 
 
 def main(argv: list[str] | None = None) -> None:
