@@ -68,14 +68,21 @@ class ImitationConfig:
 class OptimConfig:
     """The optimiser settings PPO and SAC share, checked in one place."""
 
+    frames_per_batch: int = 1000
     gamma: float = 0.99
     lr: float = field(default=3e-5, metadata={"help": "policy learning rate"})
     std_lr: float = field(default=0.0, metadata={"help": STD_LR_HELP})
     critic_lr: float = 3e-4
     max_grad_norm: float = 1.0
+    critic_warmup_batches: int = field(default=0, metadata={"help": "the first N batches of updates train the "
+                                                                    "critic only (the actor gets just the imitation "
+                                                                    "term): an untrained critic's advantages or "
+                                                                    "Q-gradients are noise"})
 
     def __post_init__(self) -> None:
         name = type(self).__name__.removesuffix("Config").lower()
+        if self.critic_warmup_batches < 0:
+            raise ValueError(f"{name} critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
         if self.std_lr < 0:
             raise ValueError(f"{name} std_lr must be >= 0, got {self.std_lr}")
         for key in ("lr", "critic_lr", "max_grad_norm"):
@@ -84,19 +91,25 @@ class OptimConfig:
         if not 0 < self.gamma <= 1:
             raise ValueError(f"{name} gamma must be in (0, 1], got {self.gamma}")
 
+    @property
+    def first_update_frames(self) -> int:
+        """Env frames collected when the first update runs: after the first batch."""
+        return self.frames_per_batch
+
+    def critic_only(self, frames: int) -> bool:
+        """Whether the update after ``frames`` env frames (this batch's included) is one of the
+        first ``critic_warmup_batches``, which train the critic alone."""
+        return frames < self.first_update_frames + self.critic_warmup_batches * self.frames_per_batch
+
 
 @dataclass
 class PPOConfig(OptimConfig):
-    frames_per_batch: int = 1000
     epochs: int = 4
     minibatch_size: int = 100
     clip_epsilon: float = 0.2
     lmbda: float = 0.95
     entropy_coeff: float = 1e-3
     critic_coeff: float = 0.5
-    critic_warmup_batches: int = field(default=0, metadata={"help": "the first batches train the critic only (the "
-                                                                    "actor gets just the imitation term): advantages "
-                                                                    "from an untrained critic are noise"})
     ref_kl_coeff: float = field(default=0.0, metadata={"help": "weight of KL(policy || the policy RL started "
                                                                "from) on each minibatch's frames: an anchor "
                                                                "against drift where the demos are not; 0 = off"})
@@ -118,8 +131,6 @@ class PPOConfig(OptimConfig):
             raise ValueError(f"ppo target_kl must be >= 0, got {self.target_kl}")
         if self.advantage_norm not in ADVANTAGE_NORMS:
             raise ValueError(f"ppo advantage_norm must be one of {ADVANTAGE_NORMS}, got {self.advantage_norm!r}")
-        if self.critic_warmup_batches < 0:
-            raise ValueError(f"ppo critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
         if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:
             raise ValueError("ppo frames_per_batch, epochs and minibatch_size must be >= 1")
         if self.frames_per_batch % self.minibatch_size:
@@ -143,6 +154,11 @@ class SACConfig(OptimConfig):
             raise ValueError("sac frames_per_batch, updates_per_batch, buffer_size and batch_size must be >= 1")
         if not 0 < self.tau <= 1:
             raise ValueError(f"sac tau must be in (0, 1], got {self.tau}")
+
+    @property
+    def first_update_frames(self) -> int:
+        """Updates wait for ``warmup_frames`` in the buffer: the first batch that gets there."""
+        return max(1, -(-self.warmup_frames // self.frames_per_batch)) * self.frames_per_batch
 
 
 @dataclass

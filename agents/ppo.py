@@ -92,7 +92,7 @@ class PPO:
             if cfg.advantage_norm == "batch":
                 standardise_advantage(batch)
         data = batch.reshape(-1)
-        warmup = frames <= cfg.critic_warmup_batches * cfg.frames_per_batch
+        warmup = cfg.critic_only(frames)
         anchored = self.reference is not None and not warmup
         if anchored:
             self._reference(data)

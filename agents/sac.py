@@ -1,5 +1,10 @@
 """SAC on torchrl (``SACLoss`` with twin Q critics, ``SoftUpdate``, a ``ReplayBuffer``), with the
-imitation term added to the actor loss of every update."""
+imitation term added to the actor loss of every update.
+
+With ``critic_warmup_batches`` N the first N batches of updates (from the one that finds
+``warmup_frames`` in the buffer) train the twin critics and alpha alone; the actor gets only the
+imitation term, so it does not follow the Q-gradients of critics that have not yet learnt the
+start policy's values."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,6 +19,8 @@ from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
 from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation
 
+RL_TERMS = ("loss_actor", "loss_qvalue", "loss_alpha")
+CRITIC_TERMS = ("loss_qvalue", "loss_alpha")  # the critic warm-up's: the actor's Q-term left out
 STORED_KEYS = ("pixels", "observation", "action", ("next", "pixels"), ("next", "observation"),
                ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
 
@@ -44,13 +51,15 @@ class SAC:
         if len(self.buffer) < cfg.warmup_frames:
             return {"buffer": float(len(self.buffer))}
         means = MeanMetrics()
+        rl_on = not cfg.critic_only(frames)
         for _ in range(cfg.updates_per_batch):
             out = self.loss(self.buffer.sample())
-            terms = {k: out[k] for k in ("loss_actor", "loss_qvalue", "loss_alpha")}
+            terms = {k: out[k] for k in (RL_TERMS if rl_on else CRITIC_TERMS)}
             metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
                                           list(self.optimizers.values()), cfg.max_grad_norm)
             self.target.step()
-            means.add({**metrics, "alpha": float(out["alpha"]), "entropy": float(out["entropy"])})
+            means.add({**metrics, "alpha": float(out["alpha"]), "entropy": float(out["entropy"]),
+                       "rl_step_fraction": float(rl_on)})
         return {**means.means(), "buffer": float(len(self.buffer))}
 
     def extra_save(self, folder: Path) -> None:

@@ -191,6 +191,27 @@ def test_critic_warmup_and_time_left_in_a_run(assets, tmp_path):
     assert np.isfinite(second["loss_objective"])
 
 
+def test_sac_critic_warmup_leaves_the_actor_to_imitation(assets, tmp_path):
+    """--sac.critic_warmup_batches 1: the first batch of updates (the one that finds warmup_frames
+    in the buffer) trains the critics and alpha; the actor follows Q from the second on."""
+    sac = SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames=16, batch_size=8, critic_warmup_batches=1)
+    first, second = run(config(assets, tmp_path / "warm", "sac", sac=sac))["train"]
+    assert "loss_actor" not in first and first["rl_step_fraction"] == 0.0
+    assert np.isfinite(first["loss_qvalue"]) and np.isfinite(first["loss_imitation"])
+    assert np.isfinite(second["loss_actor"]) and second["rl_step_fraction"] == 1.0
+
+
+@pytest.mark.parametrize("cfg,critic_only", [
+    (PPOConfig(frames_per_batch=100, minibatch_size=100, critic_warmup_batches=2), [True, True, False]),
+    (PPOConfig(frames_per_batch=100, minibatch_size=100), [False, False, False]),
+    # SAC's updates start at the first batch with 250 frames in the buffer: 300, then 400 is the second
+    (SACConfig(frames_per_batch=100, warmup_frames=250, critic_warmup_batches=2), [True, True, False]),
+])
+def test_critic_warmup_counts_batches_from_the_first_update(cfg, critic_only):
+    first = cfg.first_update_frames
+    assert [cfg.critic_only(first + i * cfg.frames_per_batch) for i in range(3)] == critic_only
+
+
 def test_reward_span_last_pays_the_last_window_only(assets, tmp_path):
     """--reward_span last: with 8-step episodes, dt 2 and 3-pair windows the 4 pairs are chunked
     1-3 | 4, so MotoReward pays pair 4 (env step 8) only."""
@@ -442,6 +463,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--sac.std_lr", "-0.1"], "sac std_lr must be >= 0, got -0.1"),
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
     (["--ppo.critic_warmup_batches", "-1"], "ppo critic_warmup_batches must be >= 0, got -1"),
+    (["--sac.critic_warmup_batches", "-2"], "sac critic_warmup_batches must be >= 0, got -2"),
     (["--ppo.ref_kl_coeff", "-0.1"], "ppo ref_kl_coeff must be >= 0, got -0.1"),
     (["--ppo.target_kl", "-0.01"], "ppo target_kl must be >= 0, got -0.01"),
     (["--ppo.advantage_norm", "episode"], "ppo advantage_norm must be one of ('minibatch', 'batch', 'none'), got 'episode'"),
