@@ -78,11 +78,16 @@ class OptimConfig:
                                                                     "critic only (the actor gets just the imitation "
                                                                     "term): an untrained critic's advantages or "
                                                                     "Q-gradients are noise"})
+    ref_kl_coeff: float = field(default=0.0, metadata={"help": "weight of KL(policy || the policy RL started "
+                                                               "from) on each update's own frames: an anchor "
+                                                               "against drift where the demos are not; 0 = off"})
 
     def __post_init__(self) -> None:
         name = type(self).__name__.removesuffix("Config").lower()
         if self.critic_warmup_batches < 0:
             raise ValueError(f"{name} critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
+        if self.ref_kl_coeff < 0:
+            raise ValueError(f"{name} ref_kl_coeff must be >= 0, got {self.ref_kl_coeff}")
         if self.std_lr < 0:
             raise ValueError(f"{name} std_lr must be >= 0, got {self.std_lr}")
         for key in ("lr", "critic_lr", "max_grad_norm"):
@@ -110,9 +115,6 @@ class PPOConfig(OptimConfig):
     lmbda: float = 0.95
     entropy_coeff: float = 1e-3
     critic_coeff: float = 0.5
-    ref_kl_coeff: float = field(default=0.0, metadata={"help": "weight of KL(policy || the policy RL started "
-                                                               "from) on each minibatch's frames: an anchor "
-                                                               "against drift where the demos are not; 0 = off"})
     target_kl: float = field(default=0.0, metadata={"help": "stop a batch's RL steps once a minibatch's "
                                                              "approximate KL to the collecting policy exceeds "
                                                              "1.5 x this (the critic and the imitation term "
@@ -125,8 +127,6 @@ class PPOConfig(OptimConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.ref_kl_coeff < 0:
-            raise ValueError(f"ppo ref_kl_coeff must be >= 0, got {self.ref_kl_coeff}")
         if self.target_kl < 0:
             raise ValueError(f"ppo target_kl must be >= 0, got {self.target_kl}")
         if self.advantage_norm not in ADVANTAGE_NORMS:

@@ -5,9 +5,9 @@ gets the imitation term): the first batch's advantages would come from a randoml
 critic, and PPO's normalised advantages turn that into full-size steps in random directions.
 
 With ``ref_kl_coeff`` c > 0 every minibatch also pays ``c * KL(policy || start policy)`` on its
-own frames (the standard guard of RL fine-tuning against a learned reward, as in RLHF): a frozen
-copy of the actor as it was when RL began gives each batch's reference action distribution once,
-before the epochs, and the current distribution is the one the clipped objective just built.
+own frames (:class:`~moto_rl.agents.anchor.StartPolicyAnchor`): the frozen start policy gives each
+batch's reference action distribution once, before the epochs, and the current distribution is
+the one the clipped objective just built.
 
 With ``target_kl`` k > 0 a batch's RL steps stop once a minibatch's approximate KL to the
 collecting policy exceeds 1.5 k (Stable-Baselines3's and Spinning Up's early stop); its remaining
@@ -20,21 +20,18 @@ reward that says nothing (every reward 0) they are the critic's noise scaled to 
 ones shrink the steps as the return stops varying."""
 from __future__ import annotations
 
-import copy
-
 import torch
 from tensordict import TensorDictBase
-from torch.distributions import Independent, Normal, kl_divergence
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from moto_rl.agents.anchor import StartPolicyAnchor
 from moto_rl.agents.config import PPOConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_value
 from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation, trainable
 
 
-REF_CHUNK = 100  # frames per pass of the frozen reference actor
 RL_TERMS = ("loss_objective", "loss_critic", "loss_entropy")
 KL_STOP = 1.5  # target_kl's tolerance, as in Stable-Baselines3 and Spinning Up
 
@@ -74,16 +71,7 @@ class PPO:
                            "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr)}
         self.modules = {"critic": self.critic}
         # built before a resume loads the checkpoint's weights: the start policy, in every run
-        self.reference = None
-        if cfg.ref_kl_coeff > 0:
-            self.reference = copy.deepcopy(actor.module[0].module).eval().requires_grad_(False)
-
-    @torch.no_grad()
-    def _reference(self, data: TensorDictBase) -> None:
-        pixels = data["pixels"]
-        out = [self.reference(pixels[i:i + REF_CHUNK]) for i in range(0, pixels.shape[0], REF_CHUNK)]
-        data.set("ref_loc", torch.cat([o[0] for o in out]))
-        data.set("ref_scale", torch.cat([o[1] for o in out]))
+        self.anchor = StartPolicyAnchor(actor, cfg.ref_kl_coeff) if cfg.ref_kl_coeff > 0 else None
 
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         cfg = self.cfg
@@ -93,9 +81,11 @@ class PPO:
                 standardise_advantage(batch)
         data = batch.reshape(-1)
         warmup = cfg.critic_only(frames)
-        anchored = self.reference is not None and not warmup
+        anchored = self.anchor is not None and not warmup
         if anchored:
-            self._reference(data)
+            ref_loc, ref_scale = self.anchor.reference_loc_scale(data["pixels"])
+            data.set("ref_loc", ref_loc)
+            data.set("ref_scale", ref_scale)
         means = MeanMetrics()
         rl_on = not warmup
         for _ in range(cfg.epochs):
@@ -108,8 +98,8 @@ class PPO:
                     rl_on = False  # this batch's remaining steps: critic and imitation only
                 terms = {k: out[k] for k in (RL_TERMS if rl_on else ("loss_critic",))}
                 if anchored and rl_on:
-                    ref = Independent(Normal(mb["ref_loc"], mb["ref_scale"]), 1)
-                    terms["loss_ref_kl"] = cfg.ref_kl_coeff * kl_divergence(self.loss.last_dist, ref).mean()
+                    dist = self.loss.last_dist.base_dist
+                    terms["loss_ref_kl"] = self.anchor.loss(dist.loc, dist.scale, mb["ref_loc"], mb["ref_scale"])
                 metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
                                               list(self.optimizers.values()), cfg.max_grad_norm)
                 # how far each step moves the policy from the one that collected the batch

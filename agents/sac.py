@@ -4,7 +4,13 @@ imitation term added to the actor loss of every update.
 With ``critic_warmup_batches`` N the first N batches of updates (from the one that finds
 ``warmup_frames`` in the buffer) train the twin critics and alpha alone; the actor gets only the
 imitation term, so it does not follow the Q-gradients of critics that have not yet learnt the
-start policy's values."""
+start policy's values.
+
+With ``ref_kl_coeff`` c > 0 every update from then on also pays ``c * KL(policy || start policy)``
+on its replay sample (:class:`~moto_rl.agents.anchor.StartPolicyAnchor`, shared with PPO): the
+current distribution is the one the actor loss just built, the reference one the frozen start
+policy's on the same frames. It bounds how far the actor follows Q where the demos do not reach:
+the imitation term's pull vanishes near the demos' actions, while the Q-gradient does not."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,6 +20,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from moto_rl.agents.anchor import StartPolicyAnchor
 from moto_rl.agents.config import SACConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
@@ -25,6 +32,15 @@ STORED_KEYS = ("pixels", "observation", "action", ("next", "pixels"), ("next", "
                ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"))
 
 
+class _SACLoss(SACLoss):
+    """``SACLoss`` that keeps the actor's (loc, scale) of its last actor loss, with their graph."""
+
+    def actor_loss(self, tensordict):
+        out = super().actor_loss(tensordict)
+        self.last_loc_scale = tensordict.get("loc"), tensordict.get("scale")
+        return out
+
+
 class SAC:
     name = "sac"
 
@@ -32,7 +48,7 @@ class SAC:
                  imitation: ImitationTerm):
         self.cfg, self.policy, self.imitation = cfg, policy, imitation
         self.qvalue = make_qvalue(state_dim, act_dim)
-        self.loss = SACLoss(actor, self.qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init,
+        self.loss = _SACLoss(actor, self.qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init,
                             action_spec=action_spec, delay_qvalue=True)
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target = SoftUpdate(self.loss, tau=cfg.tau)
@@ -43,6 +59,8 @@ class SAC:
         self.critic_opt = torch.optim.Adam(q_params, lr=cfg.critic_lr)
         self.alpha_opt = torch.optim.Adam([self.loss.log_alpha], lr=cfg.critic_lr)
         self.modules = {"loss": self.loss}
+        # built before a resume loads the checkpoint's weights: the start policy, in every run
+        self.anchor = StartPolicyAnchor(actor, cfg.ref_kl_coeff) if cfg.ref_kl_coeff > 0 else None
         self.optimizers = {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
 
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
@@ -53,8 +71,12 @@ class SAC:
         means = MeanMetrics()
         rl_on = not cfg.critic_only(frames)
         for _ in range(cfg.updates_per_batch):
-            out = self.loss(self.buffer.sample())
+            sample = self.buffer.sample()
+            out = self.loss(sample)
             terms = {k: out[k] for k in (RL_TERMS if rl_on else CRITIC_TERMS)}
+            if self.anchor is not None and rl_on:
+                terms["loss_ref_kl"] = self.anchor.loss(*self.loss.last_loc_scale,
+                                                        *self.anchor.reference_loc_scale(sample["pixels"]))
             metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
                                           list(self.optimizers.values()), cfg.max_grad_norm)
             self.target.step()

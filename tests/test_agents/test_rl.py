@@ -78,11 +78,13 @@ def test_same_seed_same_result(assets, tmp_path, algo):
 
 
 ANCHORED = PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, ref_kl_coeff=0.5)
+ANCHORED_SAC = SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames=16, batch_size=8, ref_kl_coeff=0.5)
 
 
 @pytest.mark.parametrize("algo,extra", [("ppo", {}), ("sac", {}),
                                         ("ppo", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
-                                        ("ppo", {"ppo": ANCHORED})])  # the reference stays the start policy
+                                        ("ppo", {"ppo": ANCHORED}),  # the reference stays the start policy
+                                        ("sac", {"sac": ANCHORED_SAC})])
 def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, extra, monkeypatch):
     def cfg(*a, **kw):  # every run of this test carries the extra settings
         return config(*a, **{**extra, **kw})
@@ -223,13 +225,14 @@ def test_reward_span_last_pays_the_last_window_only(assets, tmp_path):
     assert report["frames"] == 32 and all(np.isfinite(r["loss_objective"]) for r in report["train"])
 
 
-def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path):
-    """--ppo.ref_kl_coeff: every update pays KL(policy || start policy) on its frames; the
-    reference is a frozen copy of the start, so it is 0 until the policy moves and the reference's
-    weights never change."""
-    cfg = config(assets, tmp_path / "kl", "ppo", ppo=ANCHORED)
+@pytest.mark.parametrize("algo,anchored", [("ppo", {"ppo": ANCHORED}), ("sac", {"sac": ANCHORED_SAC})])
+def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path, algo, anchored):
+    """--ppo.ref_kl_coeff / --sac.ref_kl_coeff: every update pays KL(policy || start policy) on its
+    frames (PPO's batch, SAC's replay sample); the reference is a frozen copy of the start, so it
+    is 0 until the policy moves and the reference's weights never change."""
+    cfg = config(assets, tmp_path / "kl", algo, **anchored)
     run_ = rl_run(cfg)
-    reference = run_.algo.reference
+    reference = run_.algo.anchor.reference
     assert reference.policy is not run_.policy and not any(p.requires_grad for p in reference.parameters())
     before = {k: v.clone() for k, v in reference.state_dict().items()}
     report = run_.fit()
@@ -238,7 +241,7 @@ def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path):
     assert all(torch.equal(before[k], v) for k, v in reference.state_dict().items())
     start = MotoPolicy.from_pretrained(assets / "policy").state_dict()
     assert all(torch.equal(start[k], v) for k, v in reference.policy.state_dict().items() if k in start)
-    plain = run(config(assets, tmp_path / "plain", "ppo"))
+    plain = run(config(assets, tmp_path / "plain", algo))
     assert "loss_ref_kl" not in plain["train"][-1]
 
 
@@ -464,6 +467,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--ppo.gamma", "1.5"], "ppo gamma must be in (0, 1], got 1.5"),
     (["--ppo.critic_warmup_batches", "-1"], "ppo critic_warmup_batches must be >= 0, got -1"),
     (["--sac.critic_warmup_batches", "-2"], "sac critic_warmup_batches must be >= 0, got -2"),
+    (["--sac.ref_kl_coeff", "-1"], "sac ref_kl_coeff must be >= 0, got -1"),
     (["--ppo.ref_kl_coeff", "-0.1"], "ppo ref_kl_coeff must be >= 0, got -0.1"),
     (["--ppo.target_kl", "-0.01"], "ppo target_kl must be >= 0, got -0.01"),
     (["--ppo.advantage_norm", "episode"], "ppo advantage_norm must be one of ('minibatch', 'batch', 'none'), got 'episode'"),
