@@ -678,3 +678,27 @@ def test_resume_compares_the_prior_by_content_not_name(assets, tmp_path):
     sb3 = config(assets, tmp_path / "sb3", algo="sb3-sac", reward="env")
     check_run_config(sb3, tmp_path / "sb3")
     assert "prior_sha256" not in json.loads((tmp_path / "sb3" / "run_config.json").read_text())
+
+
+def test_sac_critic_benchmark_reads_a_checkpoint(assets, tmp_path, capsys, monkeypatch):
+    """benchmarks/sac_critic.py loads a SAC checkpoint's twin Q nets and replay and reports their
+    action-gradient; a PPO checkpoint is refused by name."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = str(Path(__file__).parents[2] / "benchmarks" / "sac_critic.py")
+    run(config(assets, tmp_path / "sac", "sac"))
+    ckpt = sorted((tmp_path / "sac" / "checkpoints").iterdir())[-1]
+    monkeypatch.setattr(sys, "argv", ["sac_critic.py", "--checkpoint", str(ckpt), "--window", "8"])
+    runpy.run_path(script, run_name="__main__")
+    out = capsys.readouterr().out
+    results = dict(line.split()[1:] for line in out.splitlines() if line.startswith("RESULT"))
+    assert set(results) == {"q_grad_consistency", "q_grad_mean_abs"}
+    assert 0 <= float(results["q_grad_consistency"]) <= 1 and np.isfinite(float(results["q_grad_mean_abs"]))
+    assert "Q1 on the last 8 frames" in out and "frames 24-32" in out
+    run(config(assets, tmp_path / "ppo", "ppo"))
+    ppo_ckpt = sorted((tmp_path / "ppo" / "checkpoints").iterdir())[-1]
+    monkeypatch.setattr(sys, "argv", ["sac_critic.py", "--checkpoint", str(ppo_ckpt)])
+    with pytest.raises(SystemExit, match="not a SAC checkpoint"):
+        runpy.run_path(script, run_name="__main__")
