@@ -49,7 +49,7 @@ class SAC:
         self.cfg, self.policy, self.imitation = cfg, policy, imitation
         self.qvalue = make_qvalue(state_dim, act_dim)
         self.loss = _SACLoss(actor, self.qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init,
-                            action_spec=action_spec, delay_qvalue=True)
+                             action_spec=action_spec, delay_qvalue=True)
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target = SoftUpdate(self.loss, tau=cfg.tau)
         self.buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size), sampler=RandomSampler(),
