@@ -34,3 +34,9 @@ class StartPolicyAnchor:
         action dims."""
         current = Independent(Normal(loc, scale), 1)
         return self.coeff * kl_divergence(current, Independent(Normal(ref_loc, ref_scale), 1)).mean()
+
+
+def start_policy_anchor(actor, coeff: float) -> StartPolicyAnchor | None:
+    """The anchor for ``ref_kl_coeff`` ``coeff``, None when it is 0 (off). Build it before a resume
+    loads a checkpoint's weights, so that its reference is the start policy in every run."""
+    return StartPolicyAnchor(actor, coeff) if coeff > 0 else None

@@ -25,7 +25,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from moto_rl.agents.anchor import StartPolicyAnchor
+from moto_rl.agents.anchor import start_policy_anchor
 from moto_rl.agents.config import PPOConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_value
@@ -70,8 +70,7 @@ class PPO:
         self.optimizers = {"actor": actor_optimizer(policy, cfg.lr, cfg.std_lr),
                            "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr)}
         self.modules = {"critic": self.critic}
-        # built before a resume loads the checkpoint's weights: the start policy, in every run
-        self.anchor = StartPolicyAnchor(actor, cfg.ref_kl_coeff) if cfg.ref_kl_coeff > 0 else None
+        self.anchor = start_policy_anchor(actor, cfg.ref_kl_coeff)  # before a resume loads weights
 
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         cfg = self.cfg

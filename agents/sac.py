@@ -20,7 +20,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, RandomSampler, ReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from moto_rl.agents.anchor import StartPolicyAnchor
+from moto_rl.agents.anchor import start_policy_anchor
 from moto_rl.agents.config import SACConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
@@ -59,8 +59,7 @@ class SAC:
         self.critic_opt = torch.optim.Adam(q_params, lr=cfg.critic_lr)
         self.alpha_opt = torch.optim.Adam([self.loss.log_alpha], lr=cfg.critic_lr)
         self.modules = {"loss": self.loss}
-        # built before a resume loads the checkpoint's weights: the start policy, in every run
-        self.anchor = StartPolicyAnchor(actor, cfg.ref_kl_coeff) if cfg.ref_kl_coeff > 0 else None
+        self.anchor = start_policy_anchor(actor, cfg.ref_kl_coeff)  # before a resume loads weights
         self.optimizers = {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
 
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
