@@ -30,8 +30,10 @@ ppo:
   entropy_coeff: 1.0e-3
 sac:
   frames_per_batch: 250    # two 125-step episodes
-  updates_per_batch: 62    # ~0.25 updates per frame, as with the dataclass default 50 per 200
+  updates_per_batch: 16    # what every SAC benchmark ran (benchmarks/RESULTS.md); 62 is ~4x slower on CPU
   warmup_frames: 1000
+  ref_kl_coeff: 0.1        # KL to the start policy on each replay sample: without it the twin critics push
+                           # every state one way and success falls to 0 by 8k frames; with it 1.00 at 50k
   batch_size: 64
   lr: 3.0e-5
   critic_lr: 3.0e-4
