@@ -25,6 +25,7 @@ from moto_rl.agents.config import SACConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
 from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation
+from moto_rl.utils.plain_pickle import check_plain_pickle
 
 RL_TERMS = ("loss_actor", "loss_qvalue", "loss_alpha")
 CRITIC_TERMS = ("loss_qvalue", "loss_alpha")  # the critic warm-up's: the actor's Q-term left out
@@ -87,4 +88,7 @@ class SAC:
         self.buffer.dumps(str(Path(folder) / "replay"))
 
     def extra_load(self, folder: Path) -> None:
-        self.buffer.loads(str(Path(folder) / "replay"))
+        replay = Path(folder) / "replay"
+        for pickled in sorted(replay.rglob("*.pkl")):  # torchrl unpickles its prefetch state: check it first
+            check_plain_pickle(pickled)
+        self.buffer.loads(str(replay))

@@ -116,6 +116,29 @@ def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, extra, 
     assert all(torch.equal(pw[k], pr[k]) for k in pw)
 
 
+class _TouchOnUnpickle:
+    """Unpickling this creates a file: the proof that a loader ran code from the checkpoint."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        from pathlib import Path
+        return Path.touch, (Path(self.marker),)
+
+
+def test_a_sac_resume_runs_no_code_from_the_replay_buffers_pickle(assets, tmp_path):
+    import pickle
+
+    run(config(assets, tmp_path / "run", "sac", frames=16))
+    [replay_pickle] = (tmp_path / "run" / "checkpoints").glob("*/replay/prefetch.pkl")  # torchrl writes it
+    marker = tmp_path / "code_ran"
+    replay_pickle.write_bytes(pickle.dumps({"version": 1, "queue": (_TouchOnUnpickle(marker),)}))
+    with pytest.raises(ValueError, match="prefetch.pkl names or calls Python objects"):
+        run(config(assets, tmp_path / "run", "sac", frames=32, resume=True))
+    assert not marker.exists()
+
+
 def test_pure_rl_and_env_reward(assets, tmp_path):
     report = run(config(assets, tmp_path / "pure", "ppo", frames=16, reward="env",
                         bc_weight=0, bc_final=0, motion_weight=0))
