@@ -127,7 +127,7 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
         model.ent_coef_optimizer.load_state_dict(st["optimizers"]["ent_coef"])
         with torch.no_grad():
             model.log_ent_coef.copy_(st["log_ent_coef"])
-        _load_buffer(model.replay_buffer, np.load(ckpt / "replay.npz"), st["buffer_pos"], st["buffer_full"])
+        _load_buffer(model.replay_buffer, np.load(ckpt / "replay.npz", allow_pickle=False), st["buffer_pos"], st["buffer_full"])
         model.num_timesteps, model._n_updates = st["num_timesteps"], st["n_updates"]
         frames, evals = int(st["frames"]), json.loads(st["evals"])
         seeded.frames = frames
