@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-ALGOS = ("ppo", "sac", "sb3-sac", "bc")
+ALGOS = ("ppo", "sac", "sb3-sac", "bc", "sil")
 REWARDS = ("moto", "env", "moto+success", "none")
 MOTO_REWARDS = ("moto", "moto+success")  # the rewards MotoReward computes
 REWARD_CAPS = ("none", "demos")
@@ -164,7 +164,8 @@ class SACConfig(OptimConfig):
 @dataclass
 class TrainConfig:
     task: str = field(default="drawer-open", metadata={"help": "Meta-World or dm_control task"})
-    algo: str = field(default="ppo", metadata={"help": "ppo | sac | sb3-sac | bc (imitation-only control)"})
+    algo: str = field(default="ppo", metadata={"help": "ppo | sac | sb3-sac | bc (imitation-only control) | "
+                                                   "sil (reward-filtered self-imitation, no RL gradient)"})
     reward: str = field(default="moto", metadata={"help": "moto | env | moto+success | none (a control: every "
                                                          "reward 0, so PPO's updates carry no signal)"})
     policy: str = field(default="", metadata={"help": "co-fine-tuned policy folder; empty = fine-tune one first (OUT/policy)"})
@@ -241,12 +242,12 @@ class TrainConfig:
         moto_rl_run = self.reward in MOTO_REWARDS and self.algo not in ("bc", "sb3-sac")  # RL paid by MotoReward
         if self.reward_cap != "none" and not moto_rl_run:
             raise ValueError(f"--reward_cap {self.reward_cap} caps MotoReward: it needs --reward moto or moto+success "
-                             f"and --algo ppo or sac (got --reward {self.reward} --algo {self.algo})")
+                             f"and --algo ppo, sac or sil (got --reward {self.reward} --algo {self.algo})")
         if self.reward_span not in REWARD_SPANS:
             raise ValueError(f"unknown reward_span {self.reward_span!r}; allowed: {list(REWARD_SPANS)}")
         if self.reward_span != "all" and not moto_rl_run:
             raise ValueError(f"--reward_span {self.reward_span} picks the pairs MotoReward pays: it needs --reward "
-                             f"moto or moto+success and --algo ppo or sac (got --reward {self.reward} "
+                             f"moto or moto+success and --algo ppo, sac or sil (got --reward {self.reward} "
                              f"--algo {self.algo})")
         _ = self.imitation  # builds (and so validates) the imitation config from the bc_* fields
         self.ppo = _as_config(self.ppo, PPOConfig, "ppo")
@@ -261,10 +262,18 @@ class TrainConfig:
             raise ValueError("the sb3-sac baseline learns from the env reward: pass --reward env")
         if self.algo == "bc" and not self.imitation.active:
             raise ValueError("--algo bc trains on the imitation term alone: give it a weight (--bc-weight > 0)")
+        if self.algo == "sil" and not self.imitation.active:
+            raise ValueError("--algo sil trains on the imitation term alone: give it a weight (--bc-weight > 0)")
+        if self.algo == "sil" and not self.self_imitation_top:
+            raise ValueError("--algo sil imitates the rollouts the reward ranks highest: say which share with "
+                             "--self-imitation-top (e.g. 0.25)")
+        if self.algo == "sil" and self.reward == "none":
+            raise ValueError("--algo sil ranks rollouts by their reward: --reward none gives it nothing to rank; "
+                             f"allowed: {[r for r in REWARDS if r != 'none']}")
         if not 0 <= self.self_imitation_top < 1:
             raise ValueError(f"self_imitation_top must be in [0, 1), got {self.self_imitation_top}")
-        if self.self_imitation_top and self.algo not in ("ppo", "sac"):
-            raise ValueError(f"self-imitation learns from rollouts: use --algo ppo or sac, not {self.algo}")
+        if self.self_imitation_top and self.algo not in ("ppo", "sac", "sil"):
+            raise ValueError(f"self-imitation learns from rollouts: use --algo ppo, sac or sil, not {self.algo}")
         if self.self_imitation_top and not self.imitation.active:
             raise ValueError("self-imitation trains through the imitation term: give it a weight (--bc-weight > 0)")
         if self.self_imitation_start < 0:
@@ -280,7 +289,7 @@ class TrainConfig:
         if self.action_std < 0:
             raise ValueError(f"action_std must be > 0 (or 0 to keep the policy's), got {self.action_std}")
         if self.action_std and self.algo in ("bc", "sb3-sac"):
-            raise ValueError(f"action_std sets the Moto actor's exploration noise: use --algo ppo or sac, "
+            raise ValueError(f"action_std sets the Moto actor's exploration noise: use --algo ppo, sac or sil, "
                              f"not {self.algo}")
         for name in ("eval_episodes", "final_episodes"):
             if getattr(self, name) < 0:

@@ -1,10 +1,19 @@
-"""The imitation-only control (``--algo bc``): PPO's update schedule with the RL loss left out.
+"""Imitation without an RL gradient: the imitation-only control (``--algo bc``) and reward-filtered
+self-imitation (``--algo sil``), both on PPO's update schedule with the RL loss left out.
 
 Each "batch" of ``ppo.frames_per_batch`` frames makes as many optimizer steps as a PPO batch does
 (``epochs * frames_per_batch / minibatch_size``), each on the imitation term alone, with PPO's
 policy learning rate and the same imitation weight schedule over frames. No env is stepped: the
 frames are virtual, so that evaluations line up with the PPO runs. What PPO + imitation gains over
 this control is what the reward added.
+
+``--algo sil`` does step the env: it collects whole episodes with the stochastic actor like PPO,
+and the reward's only role is to rank them. The episodes whose return is in the top fraction
+(``--self-imitation-top``) join the demos (``moto_rl.agents.self_imitation``), and the same
+imitation-only steps train on both: reward-filtered behaviour cloning, the policy-improvement step
+of expert iteration and of RAFT/ReST-style fine-tuning. It has no critic and no policy gradient,
+so MotoReward's per-step terms, which PPO and SAC can climb without opening anything, never reach
+the policy; only its ranking of whole episodes does.
 """
 from __future__ import annotations
 
@@ -39,3 +48,8 @@ class ImitationOnly:
 
     def extra_load(self, folder) -> None:
         pass
+
+
+class FilteredImitation(ImitationOnly):
+    name = "sil"
+    collects = True  # rollouts are ranked by the reward, the best join the imitation term's clips

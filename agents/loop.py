@@ -25,7 +25,7 @@ from tqdm import tqdm
 from moto_rl.agents.config import TrainConfig, check_run_config
 from moto_rl.agents.environment import TrainEnv
 from moto_rl.agents.imitation import ImitationTerm
-from moto_rl.agents.imitation_only import ImitationOnly
+from moto_rl.agents.imitation_only import FilteredImitation, ImitationOnly
 from moto_rl.agents.modules import make_actor
 from moto_rl.agents.ppo import PPO
 from moto_rl.agents.report import eval_row, write_report
@@ -39,7 +39,7 @@ from moto_rl.training.checkpoint import (latest_checkpoint, load_model_weights, 
 from moto_rl.training.run_log import RunLogger
 
 logger = logging.getLogger(__name__)
-ALGORITHMS = {"ppo": PPO, "sac": SAC, "bc": ImitationOnly}
+ALGORITHMS = {"ppo": PPO, "sac": SAC, "bc": ImitationOnly, "sil": FilteredImitation}
 
 
 def seed_everything(seed: int) -> None:
@@ -103,7 +103,7 @@ class RLRun:
         self.actor = make_actor(policy, self.instruction, tenv.action_spec, cfg.precision)
         self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed, cfg.precision)
         self.self_imitation = make_self_imitation(cfg, clips, prior, spec.name, self.instruction)
-        algo_cfg = cfg.sac if cfg.algo == "sac" else cfg.ppo  # bc follows PPO's update schedule
+        algo_cfg = cfg.sac if cfg.algo == "sac" else cfg.ppo  # bc and sil follow PPO's update schedule
         self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)
         self.frames = 0

@@ -16,12 +16,16 @@ frame budget, evaluation cadence and seeds:
 * ``ppo-zero`` the no-signal control: PPO + imitation exactly as ``ppo`` with every reward 0
               (``moto-rl train --reward none``): what PPO's updates do to the policy when the
               reward says nothing, so that ``ppo`` below it means MotoReward misleads, level with
-              it that MotoReward carries no usable signal.
+              it that MotoReward carries no usable signal;
+* ``sil``     reward-filtered self-imitation, MotoReward only: rollouts of the stochastic actor,
+              ranked by their MotoReward return, the top ones joining the demos of the same
+              imitation-only steps as ``bc`` (``moto-rl train --algo sil``; needs
+              ``--set self_imitation_top=...``), so that its gain over ``bc`` is the ranking's.
 
 The pre-RL success is the starting policy's evaluation (first eval of the PPO runs). Runs resume
 when the benchmark is restarted (``moto-rl train --resume true``), finished ones are skipped. Ends
 with RESULT lines (success at the budget: the last evaluation at or before ``--frames``, mean over
-seeds; ``moto_reward_success_at_budget`` is the better of PPO and SAC; ``*_last5_evals`` average
+seeds; ``moto_reward_success_at_budget`` is the best of PPO, SAC and sil; ``*_last5_evals`` average
 the last five evaluations of each seed, 50 episodes instead of 10); the plot goes to
 ``OUT/success_vs_frames_<frames>.png``. ``--final-episodes N`` also evaluates the start policy
 and every Moto run's final policy (runs that ended at the budget) on N fresh episodes (seeds
@@ -52,10 +56,10 @@ from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 
 NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only",
-         "ppo-env": "ppo_env", "ppo-zero": "ppo_zero"}
+         "ppo-env": "ppo_env", "ppo-zero": "ppo_zero", "sil": "sil_moto"}
 # what each benchmark algo runs as: (moto-rl train --algo, --reward)
 RUNS = {"ppo": ("ppo", "moto"), "sac": ("sac", "moto"), "sb3-sac": ("sb3-sac", "env"), "bc": ("bc", "moto"),
-        "ppo-env": ("ppo", "env"), "ppo-zero": ("ppo", "none")}
+        "ppo-env": ("ppo", "env"), "ppo-zero": ("ppo", "none"), "sil": ("sil", "moto")}
 
 
 def main() -> None:
@@ -138,7 +142,7 @@ def main() -> None:
     for algo, v in at_budget.items():
         print(f"RESULT {NAMES[algo]}_success_at_budget {v:.3f}")
         print(f"RESULT {NAMES[algo]}_success_last5_evals {last5[algo]:.3f}")
-    moto = [v for a, v in at_budget.items() if a in ("ppo", "sac")]
+    moto = [v for a, v in at_budget.items() if a in ("ppo", "sac", "sil")]
     if moto:
         print(f"RESULT moto_reward_success_at_budget {max(moto):.3f}")
     report_sampled(reports, args.frames)
@@ -150,7 +154,7 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
     """The success rate of the RL runs' own rollouts (sampled actions, the episodes the reward
     scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
     first and the last block. The evaluations above measure the deterministic policy instead."""
-    for algo in [a for a, (train_algo, _) in RUNS.items() if train_algo in ("ppo", "sac")]:
+    for algo in [a for a, (train_algo, _) in RUNS.items() if train_algo in ("ppo", "sac", "sil")]:
         firsts, lasts, kept_rates = [], [], []
         for rep in reports.get(algo, []):
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
@@ -217,6 +221,7 @@ def plot(reports: dict, path: Path, task: str) -> None:
         succ = np.array([[e["success_rate"] for e in r["evals"]][:len(frames)] for r in reps])
         train_algo, reward = RUNS[algo]
         kind = ("imitation only, no reward" if train_algo == "bc"
+                else "MotoReward ranks, imitation trains" if train_algo == "sil"
                 else "env reward" if reward == "env" else "reward 0" if reward == "none" else "MotoReward")
         label = f"{algo} ({kind}, {len(reps)} seeds)"
         ax.plot(frames, succ.mean(0), "o-", label=label)

@@ -83,6 +83,7 @@ ANCHORED_SAC = SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames
 
 @pytest.mark.parametrize("algo,extra", [("ppo", {}), ("sac", {}),
                                         ("ppo", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
+                                        ("sil", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
                                         ("ppo", {"ppo": ANCHORED}),  # the reference stays the start policy
                                         ("sac", {"sac": ANCHORED_SAC})])
 def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, extra, monkeypatch):
@@ -331,6 +332,31 @@ def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     assert any(not torch.equal(before[k], after[k]) for k in after)
 
 
+def test_filtered_self_imitation_collects_ranks_and_trains_imitation_only(assets, tmp_path, monkeypatch):
+    """--algo sil: real rollouts (the success rate of each batch is logged), the reward's best join
+    the clips, and the update is the imitation term alone: no RL loss, no critic."""
+    from moto_rl.agents import self_imitation
+
+    seen = []
+    real_add = self_imitation.SelfImitation.add
+
+    def spy(self, batch, *a, **k):
+        seen.append(batch["next", "reward"].reshape(-1, 8).sum(-1))  # the returns it ranks
+        return real_add(self, batch, *a, **k)
+
+    monkeypatch.setattr(self_imitation.SelfImitation, "add", spy)
+    report = run(config(assets, tmp_path / "sil", "sil", self_imitation_top=0.5, self_imitation_keep=3))
+    rows = report["train"]
+    assert len(seen) == 2 and all("success_rate" in r and "episode_return" in r for r in rows)
+    assert all(torch.isfinite(r).all() and r.abs().sum() > 0 for r in seen)  # MotoReward paid them
+    assert rows[-1]["sil_buffer"] >= 1 and "loss_imitation" in rows[-1]
+    assert not any(k in r for r in rows for k in ("loss_objective", "loss_critic", "loss_actor"))
+    before, after = MotoPolicy.from_pretrained(assets / "policy").state_dict(), params(tmp_path / "sil")
+    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("gpt.arm_head"))
+    again = run(config(assets, tmp_path / "again", "sil", self_imitation_top=0.5, self_imitation_keep=3))
+    assert again["train"] == report["train"]  # same seed, same run
+
+
 def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path, monkeypatch):
     """--final-episodes: the start and the final policy on fresh seeds (100000 on) go into
     report.json; a rerun of the finished run reads them from their caches."""
@@ -498,6 +524,10 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
     (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
     (["--algo", "bc", "--self-imitation-top", "0.2"], "self-imitation learns from rollouts"),
+    (["--algo", "sil"], "--algo sil imitates the rollouts the reward ranks highest"),
+    (["--algo", "sil", "--self-imitation-top", "0.2", "--reward", "none"], "--reward none gives it nothing to rank"),
+    (["--algo", "sil", "--self-imitation-top", "0.2", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"],
+     "--algo sil trains on the imitation term alone"),
     (["--action-std", "-0.1"], "action_std must be > 0 (or 0 to keep the policy's), got -0.1"),
     (["--algo", "bc", "--action-std", "0.1"], "action_std sets the Moto actor's exploration noise"),
     (["--self-imitation-top", "0.2", "--bc-weight", "0", "--bc-final", "0", "--motion-weight", "0"],
