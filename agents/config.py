@@ -260,10 +260,9 @@ class TrainConfig:
             raise ValueError(f"unknown precision {self.precision!r}; allowed: {list(PRECISIONS)}")
         if self.algo == "sb3-sac" and self.reward != "env":
             raise ValueError("the sb3-sac baseline learns from the env reward: pass --reward env")
-        if self.algo == "bc" and not self.imitation.active:
-            raise ValueError("--algo bc trains on the imitation term alone: give it a weight (--bc-weight > 0)")
-        if self.algo == "sil" and not self.imitation.active:
-            raise ValueError("--algo sil trains on the imitation term alone: give it a weight (--bc-weight > 0)")
+        if self.algo in ("bc", "sil") and not self.imitation.active:
+            raise ValueError(f"--algo {self.algo} trains on the imitation term alone: give it a weight "
+                             "(--bc-weight > 0)")
         if self.algo == "sil" and not self.self_imitation_top:
             raise ValueError("--algo sil imitates the rollouts the reward ranks highest: say which share with "
                              "--self-imitation-top (e.g. 0.25)")

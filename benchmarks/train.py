@@ -60,6 +60,7 @@ NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "
 # what each benchmark algo runs as: (moto-rl train --algo, --reward)
 RUNS = {"ppo": ("ppo", "moto"), "sac": ("sac", "moto"), "sb3-sac": ("sb3-sac", "env"), "bc": ("bc", "moto"),
         "ppo-env": ("ppo", "env"), "ppo-zero": ("ppo", "none"), "sil": ("sil", "moto")}
+MOTO_RL = ("ppo", "sac", "sil")  # the moto-rl train algos that collect rollouts and are paid by the reward
 
 
 def main() -> None:
@@ -142,7 +143,7 @@ def main() -> None:
     for algo, v in at_budget.items():
         print(f"RESULT {NAMES[algo]}_success_at_budget {v:.3f}")
         print(f"RESULT {NAMES[algo]}_success_last5_evals {last5[algo]:.3f}")
-    moto = [v for a, v in at_budget.items() if a in ("ppo", "sac", "sil")]
+    moto = [v for a, v in at_budget.items() if a in MOTO_RL]
     if moto:
         print(f"RESULT moto_reward_success_at_budget {max(moto):.3f}")
     report_sampled(reports, args.frames)
@@ -154,7 +155,7 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
     """The success rate of the RL runs' own rollouts (sampled actions, the episodes the reward
     scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
     first and the last block. The evaluations above measure the deterministic policy instead."""
-    for algo in [a for a, (train_algo, _) in RUNS.items() if train_algo in ("ppo", "sac", "sil")]:
+    for algo in [a for a, (train_algo, _) in RUNS.items() if train_algo in MOTO_RL]:
         firsts, lasts, kept_rates = [], [], []
         for rep in reports.get(algo, []):
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
