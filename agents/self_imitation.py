@@ -9,7 +9,7 @@ ranking only: every collected episode whose return is among the top ``top`` frac
 the action space, as the env executed them), and the imitation term trains on the demos and the
 kept episodes alike (uniformly over their samples; at most ``keep`` episodes, the oldest dropped).
 Selection sees the reward only, never ``success``; the kept episodes' true success rate is logged
-(``sil_kept_success``) to show how well the reward filters.
+(``sil_kept_success``, only for batches that keep an episode) to show how well the reward filters.
 
 Two guards against the first kept rollouts outnumbering a few demos (from a 3-demo start, the
 first 4-8 kept episodes pulled success down, ``benchmarks/RESULTS.md``): ``start`` keeps nothing
@@ -74,9 +74,11 @@ class SelfImitation:
             self.episodes = (self.episodes + new)[-self.keep:]
             if self.tokenize is not None:
                 self.ids = (self.ids + self.tokenize(new))[-self.keep:]
-        return {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen)),
-                "sil_kept_success": float(np.mean([succ[i].any() for i in chosen])) if chosen else 0.0,
-                "sil_buffer": float(len(self.episodes))}
+        metrics = {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen)),
+                   "sil_buffer": float(len(self.episodes))}
+        if chosen:  # a batch that keeps nothing has no kept-success rate (a 0 would drag its means down)
+            metrics["sil_kept_success"] = float(np.mean([succ[i].any() for i in chosen]))
+        return metrics
 
     def _episode(self, frames, frame_index, actions, rewards, successes) -> Episode:
         """A kept rollout as an in-memory episode (no simulator states: the imitation term reads none)."""

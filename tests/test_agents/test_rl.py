@@ -443,6 +443,7 @@ def test_self_imitation_start_waits_for_ranked_episodes_and_resumes_the_count():
                         start=8)
     m = sil.add(_sil_batch(4, 8, [1.0, 5.0, 3.0, 2.0]), 8, lo, hi)
     assert m["sil_kept_batch"] == 0 and not sil.episodes and sil.clips() is demos  # 4 ranked < 8
+    assert "sil_kept_success" not in m  # nothing kept: no rate, rather than a 0 that drags its means down
     again = SelfImitation(demos, top=0.25, keep=8, frame_step=2, meta={"task": "reach", "instruction": "reach"},
                           start=8)
     again.load_state_dict(sil.state_dict())
@@ -476,7 +477,8 @@ def test_self_imitation_demo_share_fixes_the_demos_part_of_each_batch():
 def test_self_imitation_in_a_run_logs_what_it_keeps(assets, tmp_path, shape):
     report = run(config(assets, tmp_path / "sil", "ppo", self_imitation_top=0.5, self_imitation_keep=3, **shape))
     rows = report["train"]
-    assert all(0 <= r["sil_kept_success"] <= 1 and r["sil_buffer"] <= 3 for r in rows)
+    assert all(0 <= r["sil_kept_success"] <= 1 for r in rows if r["sil_kept_batch"])
+    assert all(r["sil_buffer"] <= 3 and ("sil_kept_success" in r) == (r["sil_kept_batch"] > 0) for r in rows)
     assert rows[-1]["sil_buffer"] >= 1
 
 
