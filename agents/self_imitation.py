@@ -61,6 +61,7 @@ class SelfImitation:
         self.ranked += len(rets)
         threshold = float(np.quantile(self.returns, 1 - self.top))
         chosen = [i for i, r in enumerate(rets) if r >= threshold] if self.ranked >= self.start else []
+        metrics = {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen))}
         if chosen:
             pix = batch["pixels"].reshape(len(rets), max_steps, *batch["pixels"].shape[-3:]).numpy()
             last = nxt["pixels"].reshape(pix.shape)[:, -1].numpy()
@@ -74,10 +75,9 @@ class SelfImitation:
             self.episodes = (self.episodes + new)[-self.keep:]
             if self.tokenize is not None:
                 self.ids = (self.ids + self.tokenize(new))[-self.keep:]
-        metrics = {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen)),
-                   "sil_buffer": float(len(self.episodes))}
-        if chosen:  # a batch that keeps nothing has no kept-success rate (a 0 would drag its means down)
+            # only here: a batch that keeps nothing has no kept-success rate (a 0 would drag its means down)
             metrics["sil_kept_success"] = float(np.mean([succ[i].any() for i in chosen]))
+        metrics["sil_buffer"] = float(len(self.episodes))
         return metrics
 
     def _episode(self, frames, frame_index, actions, rewards, successes) -> Episode:
