@@ -220,6 +220,11 @@ class TrainConfig:
                                                                             "batch drawn from the demos once rollouts "
                                                                             "are kept; 0 = uniform over demo and "
                                                                             "kept samples"})
+    self_imitation_group: int = field(default=1, metadata={"help": "self-imitation: consecutive training episodes "
+                                                                   "that start from one state (one reset seed); "
+                                                                   "only each group's best return can be kept, so "
+                                                                   "kept rollouts cover the start states evenly; "
+                                                                   "1 = every episode its own state"})
     action_std: float = field(default=0.0, metadata={"help": "exploration noise at the start of RL: the Gaussian actor's "
                                                              "std per action dimension (the policy's log_std is set "
                                                              "to its log); 0 = keep the policy's (0.3 after "
@@ -279,8 +284,13 @@ class TrainConfig:
             raise ValueError(f"self_imitation_start must be >= 0 episodes, got {self.self_imitation_start}")
         if not 0 <= self.self_imitation_demo_share < 1:
             raise ValueError(f"self_imitation_demo_share must be in [0, 1), got {self.self_imitation_demo_share}")
-        if (self.self_imitation_start or self.self_imitation_demo_share) and not self.self_imitation_top:
-            raise ValueError("self_imitation_start and self_imitation_demo_share shape self-imitation: turn it on "
+        if self.self_imitation_group < 1:
+            raise ValueError(f"self_imitation_group must be >= 1 episodes per start state, got "
+                             f"{self.self_imitation_group}")
+        if ((self.self_imitation_start or self.self_imitation_demo_share or self.self_imitation_group > 1)
+                and not self.self_imitation_top):
+            raise ValueError("self_imitation_start, self_imitation_demo_share and self_imitation_group shape "
+                             "self-imitation: turn it on "
                              "with --self-imitation-top")
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints", "self_imitation_keep"):
             if getattr(self, name) < 1:
@@ -297,6 +307,10 @@ class TrainConfig:
         if fpb % self.max_steps:
             raise ValueError(f"{self.algo} frames_per_batch ({fpb}) must be a multiple of max_steps "
                              f"({self.max_steps}) so every batch holds whole episodes")
+        if (fpb // self.max_steps) % self.self_imitation_group:
+            raise ValueError(f"self_imitation_group ({self.self_imitation_group}) must divide the episodes per "
+                             f"batch ({fpb // self.max_steps} = frames_per_batch {fpb} / max_steps "
+                             f"{self.max_steps}) so every batch holds whole groups")
         for name in ("eval_every", "ckpt_every"):
             if getattr(self, name) % fpb:
                 raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of the {self.algo} "

@@ -3,6 +3,8 @@
 Reset seeds come from the number of env frames taken so far (``seed + frames // max_steps``):
 episodes have a fixed length, so the i-th training episode always starts from the same state,
 in an unbroken run and in one resumed from a checkpoint (which restores the frame counter).
+With ``repeat`` = k, k consecutive episodes share a seed (``seed + frames // max_steps // k``):
+self-imitation's groups, several tries from one start state.
 
 With ``time_left`` the state the critics read (never the policy, which sees pixels) ends in the
 fraction of the episode still to come, 1 at reset and 0 at the last step: with fixed-length
@@ -20,13 +22,15 @@ from moto_rl.envs import MotoReward, make, to_torchrl
 
 
 class FrameSeededResets(gym.Wrapper):
-    def __init__(self, env: gym.Env, seed: int, max_steps: int, frames: int = 0):
+    def __init__(self, env: gym.Env, seed: int, max_steps: int, frames: int = 0, repeat: int = 1):
         super().__init__(env)
-        self.base_seed, self.max_steps, self.frames = seed, max_steps, frames
+        if repeat < 1:
+            raise ValueError(f"repeat must be >= 1 episodes per reset seed, got {repeat}")
+        self.base_seed, self.max_steps, self.frames, self.repeat = seed, max_steps, frames, repeat
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         # The caller's seed is ignored on purpose: the frame counter decides (see module docstring).
-        return self.env.reset(seed=self.base_seed + self.frames // self.max_steps, options=options)
+        return self.env.reset(seed=self.base_seed + self.frames // self.max_steps // self.repeat, options=options)
 
     def step(self, action):
         self.frames += 1
@@ -66,7 +70,8 @@ class TrainEnv:
     """Holds the gymnasium chain (to read and restore its state) and the torchrl env on top."""
 
     def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0,
-                 context: str = "chunked", cap_reference=None, time_left: bool = False, span: str = "all"):
+                 context: str = "chunked", cap_reference=None, time_left: bool = False, span: str = "all",
+                 repeat: int = 1):
         base = make(task, image_size=prior.info.image_size, camera=prior.info.camera,
                     max_episode_steps=max_steps)
         self.moto: MotoReward | None = None
@@ -81,7 +86,7 @@ class TrainEnv:
             if span == "last":  # from the first pair of the episode's last chunked window on
                 self.moto.set_pay_from(self.moto.scorer.last_window_start(max_steps // self.moto.dt))
             env = self.moto
-        self.seeded = FrameSeededResets(env, seed, max_steps)
+        self.seeded = FrameSeededResets(env, seed, max_steps, repeat=repeat)
         self.torchrl = to_torchrl(TimeLeft(self.seeded, max_steps) if time_left else self.seeded)
 
     def state_dict(self) -> dict[str, Any]:

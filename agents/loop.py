@@ -72,7 +72,7 @@ def make_self_imitation(cfg: TrainConfig, clips: DemoClips, prior, task: str,
     frame_step = int(clips.episodes[0].meta.get("frame_step", 1))
     return SelfImitation(clips, cfg.self_imitation_top, cfg.self_imitation_keep, frame_step,
                          {"task": task, "instruction": instruction}, tokenize, start=cfg.self_imitation_start,
-                         demo_share=cfg.self_imitation_demo_share)
+                         demo_share=cfg.self_imitation_demo_share, group=cfg.self_imitation_group)
 
 
 class RLRun:
@@ -89,7 +89,8 @@ class RLRun:
             cap_reference = clips.episodes if clips is not None else select_demos(cfg.demo_data, spec.name,
                                                                                   "expert", cfg.demos)
         self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus,
-                            cfg.reward_context, cap_reference, cfg.critic_time, cfg.reward_span)
+                            cfg.reward_context, cap_reference, cfg.critic_time, cfg.reward_span,
+                            repeat=cfg.self_imitation_group)
         if self.env.moto is not None and self.env.moto.cap is not None:
             logger.info("MotoReward capped at the demos' per-pair values: %s", np.round(self.env.moto.cap, 3).tolist())
         if self.env.moto is not None and self.env.moto.pay_from > 1:

@@ -16,6 +16,12 @@ first 4-8 kept episodes pulled success down, ``benchmarks/RESULTS.md``): ``start
 until that many episodes have been ranked (64 = a threshold from a full window), and
 ``demo_share`` draws that share of every imitation batch from the demos whatever the number of
 kept episodes (0 = uniform over all samples, as above).
+
+With ``group`` = k the training env starts k consecutive episodes from one state (one reset seed,
+``moto_rl.agents.environment``) and only the best return of each group can be kept, if it clears
+the threshold: best-of-k rejection sampling per start state. Without groups the top of a batch
+comes mostly from the start states the policy already solves; with them, every state the
+stochastic actor solves at least once in k tries gets one kept rollout, the hard ones included.
 """
 from __future__ import annotations
 
@@ -32,12 +38,13 @@ RANK_WINDOW = 64  # episodes whose returns set the selection threshold
 
 class SelfImitation:
     def __init__(self, demos: DemoClips, top: float, keep: int, frame_step: int, meta: dict[str, Any],
-                 tokenize=None, start: int = 0, demo_share: float = 0.0):
+                 tokenize=None, start: int = 0, demo_share: float = 0.0, group: int = 1):
         """``demos``: the imitation term's expert clips; ``frame_step``: env steps between stored
         frames (the demos'); ``meta``: task and instruction of the kept episodes; ``tokenize``:
         episodes -> motion ids (the prior's tokenizer), or None when the policy predicts none;
         ``start``: episodes ranked before any is kept; ``demo_share``: share of each imitation
-        batch drawn from the demos (0 = uniform over demo and kept samples)."""
+        batch drawn from the demos (0 = uniform over demo and kept samples); ``group``: consecutive
+        episodes of a batch that share a start state, of which only the best can be kept."""
         if not 0 < top < 1:
             raise ValueError(f"self-imitation top fraction must be in (0, 1), got {top}")
         if start < 0:
@@ -45,7 +52,9 @@ class SelfImitation:
         if not 0 <= demo_share < 1:
             raise ValueError(f"self-imitation demo share must be in [0, 1), got {demo_share}")
         self.demos, self.top, self.keep, self.frame_step = demos, top, keep, frame_step
-        self.start, self.demo_share = start, demo_share
+        if group < 1:
+            raise ValueError(f"self-imitation group must be >= 1 episodes per start state, got {group}")
+        self.start, self.demo_share, self.group = start, demo_share, group
         self.meta, self.tokenize = {**meta, "policy": "self", "frame_step": frame_step}, tokenize
         self.returns: list[float] = []
         self.ranked = 0  # episodes ranked so far (``returns`` holds the last RANK_WINDOW)
@@ -60,7 +69,11 @@ class SelfImitation:
         self.returns = (self.returns + rets.tolist())[-RANK_WINDOW:]
         self.ranked += len(rets)
         threshold = float(np.quantile(self.returns, 1 - self.top))
-        chosen = [i for i, r in enumerate(rets) if r >= threshold] if self.ranked >= self.start else []
+        if len(rets) % self.group:
+            raise ValueError(f"a batch of {len(rets)} episodes does not split into groups of {self.group}")
+        best = [g * self.group + int(np.argmax(rets[g * self.group:(g + 1) * self.group]))
+                for g in range(len(rets) // self.group)]  # group 1: every episode
+        chosen = [i for i in best if rets[i] >= threshold] if self.ranked >= self.start else []
         metrics = {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen))}
         if chosen:
             pix = batch["pixels"].reshape(len(rets), max_steps, *batch["pixels"].shape[-3:]).numpy()

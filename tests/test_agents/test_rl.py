@@ -84,6 +84,8 @@ ANCHORED_SAC = SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames
 @pytest.mark.parametrize("algo,extra", [("ppo", {}), ("sac", {}),
                                         ("ppo", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
                                         ("sil", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
+                                        ("sil", {"self_imitation_top": 0.5, "self_imitation_keep": 3,
+                                                 "self_imitation_group": 2}),  # the groups' seeds resume too
                                         ("ppo", {"ppo": ANCHORED}),  # the reference stays the start policy
                                         ("sac", {"sac": ANCHORED_SAC})])
 def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, extra, monkeypatch):
@@ -473,6 +475,65 @@ def test_self_imitation_demo_share_fixes_the_demos_part_of_each_batch():
             assert from_demos < 0.4  # uniform: the kept samples dominate
 
 
+def test_self_imitation_groups_keep_only_each_groups_best():
+    """group 2: episodes (0, 1) and (2, 3) share a start state; a group's best is kept if it clears
+    the threshold, its runner-up never, however high it ranks overall."""
+    from moto_rl.agents.self_imitation import SelfImitation
+    from moto_rl.policy import DemoClips
+
+    demos = DemoClips([demo(s) for s in range(2)], None, dt=2, steps=2, chunk=2)
+    lo, hi = -np.ones(4, np.float32), np.ones(4, np.float32)
+    kept = {}
+    for group in (1, 2):
+        sil = SelfImitation(demos, top=0.75, keep=8, frame_step=2, meta={"task": "reach", "instruction": "reach"},
+                            group=group)
+        m = sil.add(_sil_batch(4, 8, [5.0, 4.0, 1.0, 3.0]), 8, lo, hi)  # threshold: 2.5
+        kept[group] = sorted(float(e.rewards.sum()) for e in sil.episodes)
+        assert m["sil_kept_batch"] == len(kept[group])
+    assert kept == {1: [3.0, 4.0, 5.0], 2: [3.0, 5.0]}  # 4.0 ranks second overall but second in its group
+    sil = SelfImitation(demos, top=0.75, keep=8, frame_step=2, meta={"task": "reach", "instruction": "reach"},
+                        group=3)
+    with pytest.raises(ValueError, match="4 episodes does not split into groups of 3"):
+        sil.add(_sil_batch(4, 8, [5.0, 4.0, 1.0, 3.0]), 8, lo, hi)
+    with pytest.raises(ValueError, match="group must be >= 1"):
+        SelfImitation(demos, top=0.75, keep=8, frame_step=2, meta={}, group=0)
+
+
+def test_grouped_resets_repeat_each_seed():
+    """repeat k: k consecutive episodes start from one reset seed, counted from the frames, so a
+    resumed run (which restores the frame counter) continues the same sequence."""
+    import gymnasium as gym
+
+    from moto_rl.agents.environment import FrameSeededResets
+
+    class Seeds(gym.Env):
+        observation_space = gym.spaces.Box(0, 1, (1,))
+        action_space = gym.spaces.Box(-1, 1, (1,))
+
+        def __init__(self):
+            self.seeds = []
+
+        def reset(self, *, seed=None, options=None):
+            self.seeds.append(seed)
+            return np.zeros(1, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(1, np.float32), 0.0, False, False, {}
+
+    def episode_seeds(env, n, steps=4):
+        for _ in range(n):
+            env.reset(seed=123)  # ignored: the frame counter decides
+            for _ in range(steps):
+                env.step(np.zeros(1, np.float32))
+        return env.env.seeds
+
+    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4, repeat=3), 7) == [10, 10, 10, 11, 11, 11, 12]
+    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4), 3) == [10, 11, 12]
+    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4, frames=16, repeat=3), 3) == [11, 11, 12]
+    with pytest.raises(ValueError, match="repeat must be >= 1"):
+        FrameSeededResets(Seeds(), seed=10, max_steps=4, repeat=0)
+
+
 @pytest.mark.parametrize("shape", [{}, {"self_imitation_demo_share": 0.5}])
 def test_self_imitation_in_a_run_logs_what_it_keeps(assets, tmp_path, shape):
     report = run(config(assets, tmp_path / "sil", "ppo", self_imitation_top=0.5, self_imitation_keep=3, **shape))
@@ -539,6 +600,11 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--self-imitation-top", "0.2", "--self-imitation-start", "-64"],
      "self_imitation_start must be >= 0 episodes, got -64"),
     (["--self-imitation-start", "64"], "turn it on with --self-imitation-top"),
+    (["--self-imitation-group", "4"], "turn it on with --self-imitation-top"),
+    (["--self-imitation-top", "0.2", "--self-imitation-group", "0"],
+     "self_imitation_group must be >= 1 episodes per start state, got 0"),
+    (["--self-imitation-top", "0.2", "--self-imitation-group", "3", "--max_steps", "125",
+      "--ppo.frames_per_batch", "2000"], "self_imitation_group (3) must divide the episodes per batch (16"),
 ])
 def test_bad_flags_are_rejected(flags, message, capsys):
     from moto_rl.cli import main
