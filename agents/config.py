@@ -223,7 +223,7 @@ class TrainConfig:
     self_imitation_group: int = field(default=1, metadata={"help": "self-imitation: consecutive training episodes "
                                                                    "that start from one state (one reset seed); "
                                                                    "only each group's best return can be kept, so "
-                                                                   "kept rollouts cover the start states evenly; "
+                                                                   "no start state gives more than one; "
                                                                    "1 = every episode its own state"})
     action_std: float = field(default=0.0, metadata={"help": "exploration noise at the start of RL: the Gaussian actor's "
                                                              "std per action dimension (the policy's log_std is set "

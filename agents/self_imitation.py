@@ -20,8 +20,9 @@ kept episodes (0 = uniform over all samples, as above).
 With ``group`` = k the training env starts k consecutive episodes from one state (one reset seed,
 ``moto_rl.agents.environment``) and only the best return of each group can be kept, if it clears
 the threshold: best-of-k rejection sampling per start state. Without groups the top of a batch
-comes mostly from the start states the policy already solves; with them, every state the
-stochastic actor solves at least once in k tries gets one kept rollout, the hard ones included.
+comes mostly from the start states the policy already solves; with them each state gives at most
+one rollout, its best try, so those states can no longer fill the buffer, and a state the
+stochastic actor solves once in k tries counts as much as one it always solves.
 """
 from __future__ import annotations
 
