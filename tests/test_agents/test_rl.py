@@ -1,6 +1,7 @@
 """RL fine-tuning: PPO and SAC updates with the imitation term, determinism, kill-and-resume,
 the CLI, and bad flags. Everything runs on a tiny random prior at 32 px, a few dozen frames."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -384,6 +385,23 @@ def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path
     seeds.clear()
     again = run(config(assets, out, "ppo", frames=16, final_episodes=2, resume=True))
     assert again["fresh_eval"] == fresh and FRESH_EVAL_SEED not in seeds
+
+
+def test_fresh_eval_cache_is_shared_by_relative_and_absolute_names(assets, tmp_path, monkeypatch):
+    """The cache key holds the policy folder as an absolute path: the same folder by another name
+    is not evaluated again, another folder is."""
+    import moto_rl.envs.evaluate as ev
+    from moto_rl.agents.report import fresh_eval
+
+    calls = []
+    real = ev.evaluate_policy
+    monkeypatch.setattr(ev, "evaluate_policy", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    cache = tmp_path / "eval.json"
+    first = fresh_eval(assets / "policy", "reach", 1, 8, cache, 16)
+    monkeypatch.chdir(assets)
+    assert fresh_eval(Path("policy"), "reach", 1, 8, cache, 16) == first and len(calls) == 1
+    fresh_eval(Path("policy"), "reach", 1, 8, cache, 32)  # another run length: evaluated again
+    assert len(calls) == 2
 
 
 def test_self_imitation_keeps_the_best_ranked_rollouts_whatever_their_success():
