@@ -37,8 +37,8 @@ def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache
     training sees. Cached in ``cache`` (JSON), recomputed when the folder, the settings or ``frames``
     (the run's length, which tells a later policy in the same folder apart) change; the folder is
     compared as an absolute path, so a relative and an absolute name of it share the cache."""
-    key = {"policy": str(Path(policy_dir).resolve()), "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED,
-           "frames": frames}
+    key = {"policy": str(Path(policy_dir).resolve()), "episodes": episodes, "max_steps": max_steps,
+           "seed": FRESH_EVAL_SEED, "frames": frames}
     if cache.is_file():
         old = json.loads(cache.read_text())
         if {k: old.get(k) for k in key} == key:

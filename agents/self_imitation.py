@@ -67,14 +67,14 @@ class SelfImitation:
         the best; returns metrics."""
         nxt = batch["next"]
         rets = nxt["reward"].reshape(-1, max_steps).sum(-1).double().numpy()
+        if len(rets) % self.group:  # checked before the ranking window takes the batch in
+            raise ValueError(f"a batch of {len(rets)} episodes does not split into groups of {self.group}")
         self.returns = (self.returns + rets.tolist())[-RANK_WINDOW:]
         self.ranked += len(rets)
         threshold = float(np.quantile(self.returns, 1 - self.top))
-        if len(rets) % self.group:
-            raise ValueError(f"a batch of {len(rets)} episodes does not split into groups of {self.group}")
-        best = [g * self.group + int(np.argmax(rets[g * self.group:(g + 1) * self.group]))
-                for g in range(len(rets) // self.group)]  # group 1: every episode
-        chosen = [i for i in best if rets[i] >= threshold] if self.ranked >= self.start else []
+        # each group's best episode (group 1: every episode)
+        best = np.arange(0, len(rets), self.group) + rets.reshape(-1, self.group).argmax(1)
+        chosen = [int(i) for i in best if rets[i] >= threshold] if self.ranked >= self.start else []
         metrics = {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen))}
         if chosen:
             pix = batch["pixels"].reshape(len(rets), max_steps, *batch["pixels"].shape[-3:]).numpy()

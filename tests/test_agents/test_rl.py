@@ -513,6 +513,7 @@ def test_self_imitation_groups_keep_only_each_groups_best():
                         group=3)
     with pytest.raises(ValueError, match="4 episodes does not split into groups of 3"):
         sil.add(_sil_batch(4, 8, [5.0, 4.0, 1.0, 3.0]), 8, lo, hi)
+    assert sil.returns == [] and sil.ranked == 0  # a rejected batch leaves the ranking window as it was
     with pytest.raises(ValueError, match="group must be >= 1"):
         SelfImitation(demos, top=0.75, keep=8, frame_step=2, meta={}, group=0)
 
