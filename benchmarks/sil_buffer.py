@@ -79,7 +79,7 @@ def main() -> None:
         window = np.asarray(sil["returns"], dtype=float)
         total = rewards.sum(-1)
         print(f"{run} ({sil['checkpoint'].name} frames, reward_span {cfg.get('reward_span', 'all')}, "
-              f"top {cfg['self_imitation_top']}, group {cfg.get('self_imitation_group', 1)}): "
+              f"top {cfg.get('self_imitation_top')}, group {cfg.get('self_imitation_group', 1)}): "
               f"{len(success)} kept, {success.mean():.2f} successes")
         if success.any():
             print(f"  mean kept return: successes {total[success].mean():.2f}"
