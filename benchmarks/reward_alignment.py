@@ -59,7 +59,7 @@ import torch
 import moto_rl.envs as E
 from moto_rl.envs.evaluate import policy_instruction
 from moto_rl.policy import MotoPolicy
-from moto_rl.ranking import combine_scores, get_prior, score_trajectories
+from moto_rl.ranking import auc, combine_scores, get_prior, score_trajectories
 from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores
 
 
@@ -133,14 +133,6 @@ def save_examples(eps, path: Path, every: int = 25) -> None:
     img = np.concatenate([r[:, :width] for r in rows], axis=0)
     Image.fromarray(img).resize((img.shape[1] * 2, img.shape[0] * 2), Image.NEAREST).save(path)
     print(f"wrote {path} (top: first success, bottom: first failure; a frame every {every} steps)")
-
-
-def auc(pos: np.ndarray, neg: np.ndarray) -> float:
-    """P(a random positive scores above a random negative), ties count half."""
-    if len(pos) == 0 or len(neg) == 0:
-        return float("nan")
-    diff = pos[:, None] - neg[None, :]
-    return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
 
 
 def cached_rollouts(args, policy_dir: str, suffix: str) -> list[tuple[np.ndarray, bool]]:

@@ -32,15 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.prior import MotoPrior
+from moto_rl.ranking import auc
 from moto_rl.training.checkpoint import latest_checkpoint, load_state
-
-
-def auc(pos: np.ndarray, neg: np.ndarray) -> float:
-    """P(a random positive scores above a random negative), ties counting half; nan if a class is empty."""
-    if len(pos) == 0 or len(neg) == 0:
-        return float("nan")
-    diff = pos[:, None] - neg[None, :]
-    return float(((diff > 0) + 0.5 * (diff == 0)).mean())
 
 
 def window_bounds(max_steps: int, dt: int, window: int) -> list[tuple[int, int]]:

@@ -157,6 +157,15 @@ def instruction_posterior(lls: np.ndarray, tokens_per_pair: int) -> float:
     return float(total[0] - np.logaddexp.reduce(total))
 
 
+def auc(pos: np.ndarray, neg: np.ndarray) -> float:
+    """How well a score ranks one class over another: P(a random ``pos`` scores above a random
+    ``neg``), ties counting half; nan when either is empty."""
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    diff = np.asarray(pos)[:, None] - np.asarray(neg)[None, :]
+    return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
+
+
 def combine_scores(cond, uncond, score: str, w: float):
     """The score from conditional and unconditional log-likelihoods (numbers or arrays, elementwise);
     ``w`` is the prior's ``contrast_weight``. Shared by the ranker and MotoReward's scorer."""

@@ -335,7 +335,7 @@ def test_imitation_only_control_steps_no_env(assets, tmp_path, monkeypatch):
     assert any(not torch.equal(before[k], after[k]) for k in after)
 
 
-def test_filtered_self_imitation_collects_ranks_and_trains_imitation_only(assets, tmp_path, monkeypatch):
+def test_filtered_self_imitation_collects_ranks_and_trains_imitation_only(assets, tmp_path, monkeypatch, capsys):
     """--algo sil: real rollouts (the success rate of each batch is logged), the reward's best join
     the clips, and the update is the imitation term alone: no RL loss, no critic."""
     from moto_rl.agents import self_imitation
@@ -358,23 +358,27 @@ def test_filtered_self_imitation_collects_ranks_and_trains_imitation_only(assets
     assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("gpt.arm_head"))
     again = run(config(assets, tmp_path / "again", "sil", self_imitation_top=0.5, self_imitation_keep=3))
     assert again["train"] == report["train"]  # same seed, same run
-    _check_sil_buffer_benchmark(tmp_path / "sil", tmp_path / "empty", monkeypatch)
+    _check_sil_buffer_benchmark(tmp_path / "sil", tmp_path / "empty", monkeypatch, capsys)
 
 
-def _check_sil_buffer_benchmark(run_dir, empty_dir, monkeypatch):
+def _check_sil_buffer_benchmark(run_dir, empty_dir, monkeypatch, capsys):
     """benchmarks/sil_buffer.py reads a sil run's kept episodes from its last checkpoint: its
     success share is the checkpoint's, its AUCs are in [0, 1] or nan; a folder with no checkpoint
     is refused by name."""
     import runpy
+    import sys
     from pathlib import Path
 
+    from moto_rl.ranking import auc
     from moto_rl.training.checkpoint import latest_checkpoint, load_state
 
     script = str(Path(__file__).parents[2] / "benchmarks" / "sil_buffer.py")
-    helpers = runpy.run_path(script)  # not __main__: only its functions
-    assert helpers["window_bounds"](125, 8, 8) == [(0, 64), (64, 125)]  # pairs 1-8, 9-15
-    assert helpers["auc"](np.array([2.0, 3.0]), np.array([1.0, 3.0])) == 0.625  # 3 wins, 1 tie of 4
-    out = _run_script(script, ["sil_buffer.py", str(run_dir)], monkeypatch)
+    assert runpy.run_path(script)["window_bounds"](125, 8, 8) == [(0, 64), (64, 125)]  # pairs 1-8, 9-15
+    assert auc(np.array([2.0, 3.0]), np.array([1.0, 3.0])) == 0.625  # 3 wins, 1 tie of 4
+    capsys.readouterr()  # drop what the sil runs printed
+    monkeypatch.setattr(sys, "argv", ["sil_buffer.py", str(run_dir)])
+    runpy.run_path(script, run_name="__main__")
+    out = capsys.readouterr().out
     results = {k: float(v) for k, v in (line.split()[1:] for line in out.splitlines() if line.startswith("RESULT"))}
     assert set(results) == {"sil_buffer_success_0", "sil_buffer_auc_all_0", "sil_buffer_auc_last_window_0"}
     sil = load_state(latest_checkpoint(run_dir))["self_imitation"]
@@ -382,21 +386,9 @@ def _check_sil_buffer_benchmark(run_dir, empty_dir, monkeypatch):
     assert all(np.isnan(v) or 0 <= v <= 1 for k, v in results.items() if "auc" in k)
     assert f"{sil['n']} kept" in out and "quantile" in out
     empty_dir.mkdir()
+    monkeypatch.setattr(sys, "argv", ["sil_buffer.py", str(empty_dir)])
     with pytest.raises(SystemExit, match="no checkpoint"):
-        _run_script(script, ["sil_buffer.py", str(empty_dir)], monkeypatch)
-
-
-def _run_script(script, argv, monkeypatch):
-    import io
-    import runpy
-    import sys
-    from contextlib import redirect_stdout
-
-    monkeypatch.setattr(sys, "argv", argv)
-    buf = io.StringIO()
-    with redirect_stdout(buf):
         runpy.run_path(script, run_name="__main__")
-    return buf.getvalue()
 
 
 def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path, monkeypatch):
