@@ -60,7 +60,7 @@ import moto_rl.envs as E
 from moto_rl.envs.evaluate import policy_instruction
 from moto_rl.policy import MotoPolicy
 from moto_rl.ranking import auc, combine_scores, get_prior, score_trajectories
-from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores
+from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores, chunked_windows
 
 
 def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):
@@ -220,15 +220,16 @@ def main() -> None:
         pairs = args.steps // prior.dt
         rs = prior.info.reward_score
         window, n = prior.gpt.config.sequence_length, len(scored[rs][0])
-        windows = range(0, n, window)  # first pair of each reward window
-        s_windows = [span_scores(scored[rs], lo, lo + window) for lo in windows]  # the start's, scored once
+        ends = dict(chunked_windows(n, window))  # first pair of each reward window -> its end
+        windows = list(ends)
+        s_windows = [span_scores(scored[rs], lo, ends[lo]) for lo in windows]  # the start's, scored once
 
         def window_label(lo: int) -> str:
-            return f"steps {lo * prior.dt}-{min(lo + window, n) * prior.dt}"
+            return f"steps {lo * prior.dt}-{ends[lo] * prior.dt}"
 
         def window_return(v: np.ndarray, lo: int) -> float:
             """Mean return of the window starting at pair ``lo`` from its per-episode mean pair values."""
-            return float(v.mean()) * (min(lo + window, n) - lo) if len(v) else float("nan")
+            return float(v.mean()) * (ends[lo] - lo) if len(v) else float("nan")
 
         for score in scored:
             s = span_scores(scored[score])
@@ -257,7 +258,7 @@ def main() -> None:
                   f"(its failed episodes only: {auc(o[~o_ok], s_ok):.3f})")
             per_window = [f"{window_label(lo)}: AUC {auc(o_win, s_win):.2f}, mean return {window_return(o_win, lo):.3f}"
                           for lo, s_win, o_win in zip(windows, s_ok_windows,
-                                                      (span_scores(o_res, lo, lo + window) for lo in windows))]
+                                                      (span_scores(o_res, lo, ends[lo]) for lo in windows))]
             print("  per reward window, its episodes over the start policy's successes: " + "  ".join(per_window))
             print(f"RESULT against{i}_over_start_success_auc{suffix} {auc(o, s_ok):.3f}")
             print(f"RESULT against{i}_sampled_success_rate {o_ok.mean():.3f}")

@@ -46,6 +46,13 @@ def cap_scores(raw: np.ndarray, pair_numbers, cap: np.ndarray) -> np.ndarray:
     return np.minimum(raw, cap[idx])
 
 
+def chunked_windows(n_pairs: int, window: int) -> list[tuple[int, int]]:
+    """The ``"chunked"`` context's windows over an episode of ``n_pairs`` pairs, as 0-based pair
+    ranges ``[lo, hi)``: ``(0, W), (W, 2W), ...``, the last one cut at ``n_pairs``; none when there
+    are no pairs. Pair ``p`` (0-based) covers env steps ``p * dt .. (p + 1) * dt``."""
+    return [(lo, min(lo + window, n_pairs)) for lo in range(0, n_pairs, window)]
+
+
 @dataclass
 class RunningStats:
     """Welford running mean / variance of the raw log-likelihoods."""
@@ -91,7 +98,12 @@ class MotionScorer:
         """The number of the first pair of the chunked window that holds pair ``n_pairs`` (the
         last of an episode of ``n_pairs`` pairs): ``W * floor((n_pairs - 1) / W) + 1``; 1 when
         there are no pairs."""
-        return self.window * (max(n_pairs - 1, 0) // self.window) + 1
+        windows = self.window_ranges(n_pairs)
+        return windows[-1][0] + 1 if windows else 1
+
+    def window_ranges(self, n_pairs: int) -> list[tuple[int, int]]:
+        """This scorer's chunked windows over ``n_pairs`` pairs (:func:`chunked_windows`)."""
+        return chunked_windows(n_pairs, self.window)
 
     def streams(self, n_envs: int, instruction: str) -> "EpisodeStreams":
         """Per-env scoring state for ``n_envs`` episodes under one instruction."""

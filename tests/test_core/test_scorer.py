@@ -95,6 +95,9 @@ def test_reference_scores_are_the_per_position_mean_of_the_episodes_curves():
         scorer.reference_scores([], instr)
 
 
-def test_last_window_start_follows_the_chunked_windows():
+def test_window_ranges_and_last_window_start_follow_the_chunked_windows():
     scorer = MotionScorer(tiny_prior(dt=2, steps=3))  # windows of 3 pairs: 1-3 | 4-6 | 7-...
     assert [scorer.last_window_start(n) for n in (0, 1, 3, 4, 6, 7, 15)] == [1, 1, 1, 4, 4, 7, 13]
+    assert scorer.window_ranges(7) == [(0, 3), (3, 6), (6, 7)]  # 0-based pair ranges, the last one cut
+    assert scorer.window_ranges(6) == [(0, 3), (3, 6)] and scorer.window_ranges(0) == []
+
