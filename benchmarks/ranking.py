@@ -15,13 +15,16 @@ headline score's accuracies; per split, each class's mean per-token log-likeliho
 without the instruction.
 
     python benchmarks/ranking.py [--model moto-metaworld] [--groups 50] [--score contrast]
-        [--cache runs/ranking_groups] [--posterior]
+        [--cache runs/ranking_groups] [--posterior] [--variants] [--seed 100000]
 
 Groups are cached as ``CACHE/<task>_<seed>.npz`` (a seed that gave no group leaves a ``.none``
 file), so a rerun (another model, another score) skips the simulator. Every group is scored
 once: all scores come from its per-pair conditional and unconditional curves. ``--posterior``
 adds the ``posterior`` score (``moto_rl.ranking``): log p(instruction | motion) among all the
-prior's task instructions (50 Moto-GPT passes per window instead of 2).
+prior's task instructions (50 Moto-GPT passes per window instead of 2). ``--variants`` adds
+``pmi`` taken over part of the trajectory or made robust to single pairs (``VARIANTS``), from the
+same curves: is the whole-trajectory mean the right way to read them? ``--seed`` moves the groups
+to other start states (another 50 groups per split), to see how much the figures owe to the seeds.
 """
 from __future__ import annotations
 
@@ -35,9 +38,26 @@ import moto_rl.envs as E
 from moto_rl.envs.policies import make_policy
 from moto_rl.ranking import (SCORES, combine_scores, get_prior, instruction_posterior, pair_log_likelihoods,
                              scoring_texts)
+from moto_rl.reward import chunked_windows
 
 CLASSES = ("expert", "failed", "noisy", "random")
 CHEAP = [s for s in SCORES if s != "posterior"]  # from the conditional and unconditional curves alone
+
+
+def _window_means(v: np.ndarray, window: int) -> list[float]:
+    return [float(v[lo:hi].mean()) for lo, hi in chunked_windows(len(v), window)]
+
+
+# ``--variants``: (per-pair conditional curve, unconditional curve, the GPT's window) -> a value
+VARIANTS = {
+    "pmi/first-window": lambda c, u, w: _window_means(c - u, w)[0],
+    "pmi/last-window": lambda c, u, w: _window_means(c - u, w)[-1],
+    "pmi/max-window": lambda c, u, w: max(_window_means(c - u, w)),
+    "pmi/window-mean": lambda c, u, w: float(np.mean(_window_means(c - u, w))),
+    "pmi/median-pair": lambda c, u, w: float(np.median(c - u)),
+    "pmi/clipped-0.5": lambda c, u, w: float(np.clip(c - u, -0.5, 0.5).mean()),
+    "c-1.1u": lambda c, u, w: float((c - 1.1 * u).mean()),
+}
 
 
 def rollout(env, policy, env_seed: int, policy_seed: int, steps: int | None, max_steps: int = 200,
@@ -103,19 +123,22 @@ def cached_group(env, spec, seed: int, cache: Path | None):
     return g
 
 
-def group_scores(prior, task: str, group: dict, posterior: bool) -> dict[str, dict[str, float]]:
+def group_scores(prior, task: str, group: dict, posterior: bool, variants: bool = False
+                 ) -> dict[str, dict[str, float]]:
     """score name -> class -> value, from one scoring pass over the group's four trajectories."""
     texts = scoring_texts(prior, prior.instruction(task), posterior)
     lls = pair_log_likelihoods([group[c] for c in CLASSES], texts, prior)
-    out: dict[str, dict[str, float]] = {s: {} for s in CHEAP}
-    if posterior:
-        out["posterior"] = {}
+    names = CHEAP + (["posterior"] if posterior else []) + (list(VARIANTS) if variants else [])
+    out: dict[str, dict[str, float]] = {s: {} for s in names}
     for c, (ll, _) in zip(CLASSES, lls):
         cond, uncond = ll[0].mean(), ll[1].mean()
         for s in CHEAP:
             out[s][c] = float(combine_scores(cond, uncond, s, prior.info.contrast_weight))
         if posterior:
             out["posterior"][c] = instruction_posterior(ll, prior.gpt.config.per_latent_motion_len)
+        if variants:
+            for s, f in VARIANTS.items():
+                out[s][c] = f(ll[0], ll[1], prior.steps)
     return out
 
 
@@ -145,7 +168,8 @@ def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, c
             if g is None:
                 continue
             got += 1
-            scores = group_scores(prior, task, g, "posterior" in scores_to_report)
+            scores = group_scores(prior, task, g, "posterior" in scores_to_report,
+                                  any(s in VARIANTS for s in scores_to_report))
             for s in scores_to_report:
                 for k, ok in pairwise(scores[s]).items():
                     acc[s][k].append(ok)
@@ -176,10 +200,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=100_000)
     ap.add_argument("--cache", default="runs/ranking_groups", help="group cache folder ('' = no cache)")
     ap.add_argument("--posterior", action="store_true", help="also report the experimental posterior score")
+    ap.add_argument("--variants", action="store_true", help="also report pmi over parts of the trajectory "
+                                                            "and robust to single pairs (VARIANTS)")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     headline_arg = args.score
     scores = CHEAP + (["posterior"] if args.posterior or headline_arg == "posterior" else [])
+    if headline_arg and headline_arg not in SCORES and headline_arg not in VARIANTS:
+        raise SystemExit(f"unknown --score {headline_arg!r}; allowed: {list(SCORES) + list(VARIANTS)}")
+    scores += list(VARIANTS) if args.variants or headline_arg in VARIANTS else []
     prior = get_prior(args.model)
     headline = args.score or prior.info.score
     train_tasks = [t for t in args.train_tasks.split(",") if t not in prior.info.heldout_tasks]
@@ -192,7 +221,7 @@ def main() -> None:
         res[split], n = evaluate(prior, tasks, per_task, args.seed, scores, cache, headline)
         print(f"{split}: {n} groups")
         for s in scores:
-            print(f"  score={s:13s} " + "  ".join(f"{k}={v:.2f}" for k, v in res[split][s].items()))
+            print(f"  score={s:16s} " + "  ".join(f"{k}={v:.2f}" for k, v in res[split][s].items()))
     print(f"minutes {(time.time() - t0) / 60:.1f}; headline score: {headline}")
     r, h = res["train"][headline], res["heldout"][headline]
     print(f"RESULT expert_over_random_train {r['expert_over_random']:.3f}")

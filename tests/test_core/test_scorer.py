@@ -101,3 +101,22 @@ def test_window_ranges_and_last_window_start_follow_the_chunked_windows():
     assert scorer.window_ranges(7) == [(0, 3), (3, 6), (6, 7)]  # 0-based pair ranges, the last one cut
     assert scorer.window_ranges(6) == [(0, 3), (3, 6)] and scorer.window_ranges(0) == []
 
+
+def test_ranking_benchmark_variants_read_the_chunked_windows(monkeypatch):
+    """benchmarks/ranking.py --variants: pmi over the first / last / best window of the GPT's chunked
+    windows, the median pair and the clipped mean, from per-pair curves; an unknown --score is
+    refused by name before any prior is loaded."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = str(Path(__file__).parents[2] / "benchmarks" / "ranking.py")
+    v = runpy.run_path(script)["VARIANTS"]
+    c, u = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), np.zeros(7)  # windows of 3: 0-2 | 3-5 | 6
+    assert v["pmi/first-window"](c, u, 3) == 1.0 and v["pmi/last-window"](c, u, 3) == 6.0
+    assert v["pmi/max-window"](c, u, 3) == 6.0 and v["pmi/window-mean"](c, u, 3) == (1.0 + 4.0 + 6.0) / 3
+    assert v["pmi/median-pair"](c, u, 3) == 3.0 and v["pmi/clipped-0.5"](c - 3.0, u, 3) == 0.0
+    assert v["pmi/last-window"](c, c, 3) == 0.0  # the instruction explains nothing
+    monkeypatch.setattr(sys, "argv", ["ranking.py", "--score", "pmi/everything"])
+    with pytest.raises(SystemExit, match="unknown --score 'pmi/everything'"):
+        runpy.run_path(script, run_name="__main__")
