@@ -120,3 +120,42 @@ def test_ranking_benchmark_variants_read_the_chunked_windows(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["ranking.py", "--score", "pmi/everything"])
     with pytest.raises(SystemExit, match="unknown --score 'pmi/everything'"):
         runpy.run_path(script, run_name="__main__")
+
+
+def test_instruction_swap_benchmark_rescores_cached_groups(tmp_path, monkeypatch, capsys):
+    """benchmarks/instruction_swap.py rescores ranking.py's cached groups under another task's
+    instruction: one RESULT per pair and their mean, equal to what the ranker's curves give; a
+    task without cached groups, or without an instruction in the prior, is refused by name."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    from moto_rl.ranking import pair_log_likelihoods
+    from tests.tiny_prior import save_tiny_prior
+
+    prior_dir = save_tiny_prior(tmp_path / "prior")
+    cache = tmp_path / "groups"
+    cache.mkdir()
+    rng = np.random.default_rng(0)
+    groups = [{c: rng.integers(0, 255, (9, SIZE, SIZE, 3), dtype=np.uint8) for c in ("expert", "failed", "noisy", "random")}
+              for _ in range(2)]
+    for seed, g in zip((10, 9), groups):  # sorted by seed (9 first), not by name ("10" first)
+        np.savez(cache / f"drawer-open_{seed}.npz", **g)
+    script = str(Path(__file__).parents[2] / "benchmarks" / "instruction_swap.py")
+    first = runpy.run_path(script)["cached_groups"](cache, "drawer-open", 1)
+    assert len(first) == 1 and np.array_equal(first[0]["expert"], groups[1]["expert"])
+    monkeypatch.setattr(sys, "argv", ["instruction_swap.py", "--model", str(prior_dir), "--cache", str(cache),
+                                      "--pairs", "drawer-open:reach", "--groups", "1"])
+    runpy.run_path(script, run_name="__main__")
+    results = {l.split()[1]: float(l.split()[2]) for l in capsys.readouterr().out.splitlines() if l.startswith("RESULT")}
+    assert set(results) == {"instruction_gap_drawer_open_vs_reach", "instruction_gap_mean"}
+    ll, _ = pair_log_likelihoods([groups[1]["expert"]], ["open the drawer", "", "reach the goal position"],
+                                 str(prior_dir))[0]  # --groups 1: the lowest seed's group only
+    assert results["instruction_gap_drawer_open_vs_reach"] == pytest.approx(float((ll[0] - ll[2]).mean()), abs=1e-3)
+    assert results["instruction_gap_mean"] == results["instruction_gap_drawer_open_vs_reach"]
+    for pairs, message in (("reach:drawer-open", "no cached groups for 'reach'"),
+                           ("drawer-open:door-close", r"no instruction for \['door-close'\]")):
+        monkeypatch.setattr(sys, "argv", ["instruction_swap.py", "--model", str(prior_dir), "--cache", str(cache),
+                                          "--pairs", pairs])
+        with pytest.raises(SystemExit, match=message):
+            runpy.run_path(script, run_name="__main__")
