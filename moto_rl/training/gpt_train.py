@@ -12,6 +12,19 @@ is always trained without its instruction: it still teaches the model how motion
 motion that achieves a task is tied to that task's instruction. With ``paraphrases`` an instructed
 sample is trained, with probability ``paraphrase_prob``, on a paraphrase of its instruction.
 Held-out episodes give top-1/5/10 motion-token accuracy.
+
+With ``instruction_contrast`` = w > 0, each instructed clip is also scored under a *negative*
+instruction, another training task's, and the loss adds ``w * max(0, margin - (lp_own - lp_neg))``:
+the clip's mean per-token log-probability under its own words must beat that under the
+negative's by ``contrast_margin`` nats. In Meta-World every task has its own start state, so the
+first frame alone tells the task and plain likelihood training learns to ignore the
+instruction's verb (``benchmarks/instruction_swap.py``); the contrast makes the words matter.
+Negatives are drawn among the other training instructions with probability
+``softmax(cos / contrast_temperature)`` of the text encoder's (mean-pooled) similarity to the
+clip's own: mostly the nearest ones ("close the drawer" for "open the drawer"), the pairs the
+scene cannot tell apart. Held-out tasks' instructions are never negatives (they are not in the
+training episodes). Evaluation adds ``contrast_acc``: the share of held-out instructed clips
+whose own instruction beats the nearest other one.
 """
 from __future__ import annotations
 
@@ -59,6 +72,12 @@ class GPTTrainConfig:
                                                            "list of paraphrases ('' = none)"})
     paraphrase_prob: float = field(default=0.5, metadata={"help": "share of instructed samples trained on "
                                                                   "a paraphrase (when --paraphrases is set)"})
+    instruction_contrast: float = field(default=0.0, metadata={"help": "weight of the hinge that makes a clip's "
+                                                                       "own instruction explain it better than "
+                                                                       "another task's (0 = off)"})
+    contrast_margin: float = field(default=0.2, metadata={"help": "nats per token the own instruction must win by"})
+    contrast_temperature: float = field(default=0.05, metadata={"help": "negatives ~ softmax(text cosine / T) "
+                                                                        "over the other training instructions"})
     model: MotoGPTConfig = field(default_factory=lambda: MotoGPTConfig(act_pred=False))
     train: TrainerConfig = field(default_factory=lambda: TrainerConfig(out="runs/gpt"))
     optim: OptimConfig = field(default_factory=lambda: OptimConfig(lr=5e-4))
@@ -70,6 +89,12 @@ class GPTTrainConfig:
             raise ValueError(f"unknown instruct {self.instruct!r}; allowed: {list(INSTRUCT)}")
         if not 0 <= self.paraphrase_prob <= 1:
             raise ValueError(f"paraphrase_prob must be in [0, 1], got {self.paraphrase_prob}")
+        if self.instruction_contrast < 0:
+            raise ValueError(f"instruction_contrast must be >= 0, got {self.instruction_contrast}")
+        if self.contrast_margin <= 0:
+            raise ValueError(f"contrast_margin must be > 0 nats per token, got {self.contrast_margin}")
+        if self.contrast_temperature <= 0:
+            raise ValueError(f"contrast_temperature must be > 0, got {self.contrast_temperature}")
 
 
 def load_paraphrases(name: str) -> dict[str, list[str]]:
@@ -152,6 +177,54 @@ class TokenizedClips:
                 "mask": torch.from_numpy(np.stack(mask))}
 
 
+def clip_log_prob(logits: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``logits`` (B, T, 8, V), ``ids`` (B, T, 8), ``mask`` (B, T) -> (B,) each clip's mean
+    log-probability per (unmasked) token."""
+    lp = torch.log_softmax(logits.float(), -1).gather(-1, ids.unsqueeze(-1)).squeeze(-1)  # (B, T, 8)
+    w = mask.to(lp.dtype).unsqueeze(-1).expand_as(lp)
+    return (lp * w).sum((1, 2)) / w.sum((1, 2)).clamp_min(1)
+
+
+class InstructionNegatives:
+    """Negative instructions for the contrast: for a clip of task instruction ``a``, another
+    training instruction ``b`` with probability ``softmax_b(cos(a, b) / temperature)``, ``cos`` the
+    text encoder's mean-pooled cosine similarity (computed once, on first use)."""
+
+    def __init__(self, instructions: list[str], temperature: float):
+        self.texts = sorted(set(instructions) - {NULL_INSTRUCTION})
+        if len(self.texts) < 2:
+            raise ValueError(f"instruction_contrast needs at least two training instructions to contrast; "
+                             f"the training episodes have {self.texts}")
+        self.index = {t: i for i, t in enumerate(self.texts)}
+        self.temperature = temperature
+        self.cos: torch.Tensor | None = None  # (N, N)
+
+    @torch.no_grad()
+    def _similarity(self, model: MotoGPT) -> torch.Tensor:
+        if self.cos is None:
+            feats, mask = model.text_encoder.encode(self.texts)
+            m = mask.to(feats.dtype).unsqueeze(-1)
+            pooled = torch.nn.functional.normalize((feats * m).sum(1) / m.sum(1).clamp_min(1), dim=-1)
+            self.cos = (pooled @ pooled.T).float().cpu()
+        return self.cos
+
+    def probabilities(self, model: MotoGPT) -> torch.Tensor:
+        """(N, N): row a = the negative distribution for instruction a (0 on the diagonal)."""
+        logits = self._similarity(model) / self.temperature
+        return torch.softmax(logits.fill_diagonal_(float("-inf")), -1)
+
+    def sample(self, model: MotoGPT, own: list[str], u: torch.Tensor) -> list[str]:
+        """One negative per own instruction, drawn by inverse CDF from the uniforms ``u`` (len(own),)."""
+        cdf = self.probabilities(model).cumsum(-1)
+        rows = cdf[[self.index[t] for t in own]]
+        picks = torch.searchsorted(rows, u.reshape(-1, 1).to(rows.dtype)).squeeze(-1).clamp_max(len(self.texts) - 1)
+        return [self.texts[int(i)] for i in picks]
+
+    def nearest(self, model: MotoGPT, own: list[str]) -> list[str]:
+        probs = self.probabilities(model)
+        return [self.texts[int(probs[self.index[t]].argmax())] for t in own]
+
+
 def topk_accuracy(logits: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor, ks=(1, 5, 10)) -> dict[str, float]:
     """``logits`` (B, T, 8, V), ``ids`` (B, T, 8), ``mask`` (B, T) -> masked top-k accuracies."""
     top = logits.topk(max(ks), dim=-1).indices  # (B, T, 8, K)
@@ -174,6 +247,8 @@ class GPTTask:
                                  f"instructions (e.g. {sorted(known)[:3]})")
         g = torch.Generator().manual_seed(4321)
         self.eval_index = torch.randperm(len(held), generator=g)[:cfg.eval_clips].tolist()
+        self.negatives = (InstructionNegatives(train.instructions, cfg.contrast_temperature)
+                          if cfg.instruction_contrast else None)
 
     def _forward(self, model: MotoGPT, b: dict):
         return model(first_frames=b["frames"].to(self.device), instructions=b["instructions"],
@@ -182,23 +257,48 @@ class GPTTask:
     def batch(self, step: int, generator: torch.Generator) -> dict:
         idx = torch.randint(0, len(self.train), (self.cfg.train.batch_size,), generator=generator).tolist()
         b = self.train.get(idx)
+        b["own"] = list(b["instructions"])  # the task's canonical instruction (before dropout / paraphrase)
         drop = torch.rand(len(idx), generator=generator) < self.cfg.instruction_dropout
         b["instructions"] = [NULL_INSTRUCTION if d else s for d, s in zip(drop.tolist(), b["instructions"])]
         if self.paraphrases:
             b["instructions"] = paraphrase(b["instructions"], self.paraphrases, self.cfg.paraphrase_prob,
                                            generator)
+        if self.negatives is not None:
+            b["contrast_u"] = torch.rand(len(idx), generator=generator)  # drawn even when unused: same stream
         return b
+
+    def _contrast(self, model: MotoGPT, b: dict, out, negatives: list[str] | None = None):
+        """(lp_own - lp_neg) per instructed clip of ``b`` (an empty tensor when there is none), with the
+        negatives sampled (training) or given."""
+        sel = [i for i, t in enumerate(b["instructions"]) if t != NULL_INSTRUCTION]
+        if not sel:
+            return torch.zeros(0, device=self.device)
+        own = [b["own"][i] for i in sel]
+        if negatives is None:
+            negatives = self.negatives.sample(model, own, b["contrast_u"][sel])
+        ids, mask = b["ids"][sel].to(self.device), b["mask"][sel].to(self.device)
+        neg = model(first_frames=b["frames"][sel].to(self.device), instructions=negatives,
+                    latent_motion_ids=ids, latent_mask=mask)
+        return clip_log_prob(out.motion_logits[sel], ids, mask) - clip_log_prob(neg.motion_logits, ids, mask)
 
     def loss(self, model: MotoGPT, b: dict):
         out = self._forward(model, b)
-        return out.loss, {"motion_ce": out.loss_motion.item()}
+        metrics = {"motion_ce": out.loss_motion.item()}
+        if self.negatives is None:
+            return out.loss, metrics
+        gap = self._contrast(model, b, out)
+        if not len(gap):
+            return out.loss, metrics
+        hinge = torch.relu(self.cfg.contrast_margin - gap).mean()
+        metrics.update(contrast_hinge=hinge.item(), contrast_gap=gap.mean().item())
+        return out.loss + self.cfg.instruction_contrast * hinge, metrics
 
     def after_step(self, model, step: int) -> dict[str, float]:
         return {}
 
     @torch.no_grad()
     def evaluate(self, model: MotoGPT) -> dict[str, float]:
-        sums, n, ce = {}, 0.0, 0.0
+        sums, n, ce, wins = {}, 0.0, 0.0, []
         for s in range(0, len(self.eval_index), 64):
             b = self.held.get(self.eval_index[s:s + 64])
             out = self._forward(model, b)
@@ -207,7 +307,16 @@ class GPTTask:
                 sums[k] = sums.get(k, 0.0) + v * w
             ce += out.loss_motion.item() * w
             n += w
-        return {**{k: v / n for k, v in sums.items()}, "motion_ce": ce / n}
+            if self.negatives is not None:
+                own = [t for t in b["instructions"] if t in self.negatives.index]
+                b = {**b, "own": b["instructions"],
+                     "instructions": [t if t in self.negatives.index else NULL_INSTRUCTION for t in b["instructions"]]}
+                if own:
+                    wins.extend((self._contrast(model, b, out, self.negatives.nearest(model, own)) > 0).tolist())
+        res = {**{k: v / n for k, v in sums.items()}, "motion_ce": ce / n}
+        if wins:
+            res["contrast_acc"] = float(np.mean(wins))
+        return res
 
 
 def tokenize_episodes(tokenizer: LatentMotionTokenizer, episodes: list[Episode], dt: int) -> list[np.ndarray]:

@@ -190,3 +190,84 @@ def test_instruct_success_refuses_data_without_successes(dataset, tmp_path):
                                    train=TrainerConfig(out=str(tmp_path / "gpt"), steps=1, progress=False))
     with pytest.raises(ValueError, match="leaves no training episode with an instruction"):
         gpt_train.run(cfg)
+
+
+class _StubText:
+    """A text encoder with fixed one-token features, for the negatives' similarity."""
+
+    def __init__(self, vectors: dict[str, list[float]]):
+        self.vectors = vectors
+
+    def encode(self, texts):
+        feats = torch.tensor([[self.vectors[t]] for t in texts])
+        return feats, torch.ones(len(texts), 1, dtype=torch.long)
+
+
+def test_instruction_negatives_prefer_the_nearest_other_instruction():
+    stub = type("M", (), {"text_encoder": _StubText({"open the drawer": [1.0, 0.0, 0.0], "close the drawer": [0.8, 0.6, 0.0],
+                                                     "press the button": [0.0, 0.6, 0.8]})})()
+    train = ["open the drawer", "close the drawer", gpt_train.NULL_INSTRUCTION, "press the button", "open the drawer"]
+    sharp = gpt_train.InstructionNegatives(train, temperature=0.05)
+    assert sharp.texts == ["close the drawer", "open the drawer", "press the button"]  # null left out
+    u = torch.rand(400, generator=torch.Generator().manual_seed(0))
+    assert set(sharp.sample(stub, ["open the drawer"] * 400, u)) == {"close the drawer"}  # cos 0.8 vs 0
+    press = sharp.sample(stub, ["press the button"] * 400, u)
+    assert "press the button" not in press and press.count("close the drawer") / 400 > 0.99  # cos 0.36 vs 0
+    assert sharp.nearest(stub, ["press the button", "close the drawer"]) == ["close the drawer", "open the drawer"]
+    flat = gpt_train.InstructionNegatives(train, temperature=100.0)
+    share = flat.sample(stub, ["open the drawer"] * 400, u).count("close the drawer") / 400
+    assert 0.4 < share < 0.6  # a high temperature: uniform over the others
+    with pytest.raises(ValueError, match=r"at least two training instructions.*\['reach the goal position'\]"):
+        gpt_train.InstructionNegatives(["reach the goal position", gpt_train.NULL_INSTRUCTION], 0.05)
+    for bad, message in ((dict(instruction_contrast=-1.0), "instruction_contrast must be >= 0, got -1.0"),
+                         (dict(contrast_margin=0.0), "contrast_margin must be > 0"),
+                         (dict(contrast_temperature=0.0), "contrast_temperature must be > 0")):
+        with pytest.raises(ValueError, match=message):
+            gpt_train.GPTTrainConfig(**bad)
+
+
+def test_clip_log_prob_is_the_masked_mean_per_token():
+    logits = torch.randn(2, 3, 8, 16, generator=torch.Generator().manual_seed(0))
+    ids = torch.randint(0, 16, (2, 3, 8), generator=torch.Generator().manual_seed(1))
+    mask = torch.tensor([[1.0, 1.0, 1.0], [1.0, 0.0, 0.0]])
+    lp = torch.log_softmax(logits, -1).gather(-1, ids.unsqueeze(-1)).squeeze(-1)
+    want = torch.stack([lp[0].mean(), lp[1, 0].mean()])
+    assert torch.allclose(gpt_train.clip_log_prob(logits, ids, mask), want, atol=1e-6)
+
+
+def test_instruction_contrast_adds_a_hinge_that_reaches_the_weights():
+    from moto_rl.models.gpt import MotoGPT, MotoGPTConfig
+    from moto_rl.models.vision import VisionEncoderConfig
+
+    torch.manual_seed(0)
+    model = MotoGPT(MotoGPTConfig(n_layer=1, n_head=2, n_embd=32, sequence_length=3, act_pred=False,
+                                  img_feat_dim=32, patch_feat_dim=32,
+                                  vision=VisionEncoderConfig(image_size=32, patch_size=8, hidden_size=32,
+                                                             num_layers=1))).eval()  # no dropout: passes compare
+    eps = []
+    for s in range(6):
+        ep = fake_episode(length=12, size=32, seed=s, task="drawer-open" if s % 2 else "reach")
+        ep.meta["instruction"] = "open the drawer" if s % 2 else "reach the goal position"
+        eps.append(ep)
+    rng = np.random.default_rng(0)
+    clips = gpt_train.TokenizedClips(eps, [rng.integers(0, 128, (len(e.frames) - 1, 8)) for e in eps], dt=2, steps=3)
+
+    def task(w):
+        cfg = gpt_train.GPTTrainConfig(instruction_contrast=w, contrast_margin=5.0, instruction_dropout=0.3,
+                                       eval_clips=12, train=TrainerConfig(batch_size=8))
+        return gpt_train.GPTTask(cfg, clips, clips, torch.device("cpu"))
+
+    on, off = task(1.0), task(0.0)
+    b_on, b_on2 = on.batch(0, torch.Generator().manual_seed(3)), on.batch(0, torch.Generator().manual_seed(3))
+    b_off = off.batch(0, torch.Generator().manual_seed(3))
+    assert b_on["instructions"] == b_on2["instructions"] and torch.equal(b_on["contrast_u"], b_on2["contrast_u"])
+    assert b_on["instructions"] == b_off["instructions"] and "contrast_u" not in b_off  # off: the old stream
+    loss_on, m = on.loss(model, b_on)
+    loss_off, m_off = off.loss(model, b_off)
+    assert "contrast_hinge" not in m_off and np.isfinite(m["contrast_hinge"]) and m["contrast_hinge"] > 0
+    assert float((loss_on - loss_off).detach()) == pytest.approx(m["contrast_hinge"], rel=1e-4)  # w = 1: the hinge itself
+    (loss_on - loss_off).backward()
+    grads = [p.grad for n, p in model.named_parameters() if p.grad is not None and "blocks" in n]
+    assert grads and any(float(g.abs().sum()) > 0 for g in grads)  # the hinge trains the transformer
+    ev = on.evaluate(model)
+    assert 0.0 <= ev["contrast_acc"] <= 1.0 and "contrast_acc" not in off.evaluate(model)
