@@ -264,7 +264,7 @@ class GPTTask:
             b["instructions"] = paraphrase(b["instructions"], self.paraphrases, self.cfg.paraphrase_prob,
                                            generator)
         if self.negatives is not None:
-            b["contrast_u"] = torch.rand(len(idx), generator=generator)  # drawn even when unused: same stream
+            b["contrast_u"] = torch.rand(len(idx), generator=generator)  # one per clip, dropped or not
         return b
 
     def _contrast(self, model: MotoGPT, b: dict, out, negatives: list[str] | None = None):
