@@ -36,9 +36,8 @@ import numpy as np
 
 import moto_rl.envs as E
 from moto_rl.envs.policies import make_policy
-from moto_rl.ranking import (SCORES, combine_scores, get_prior, instruction_posterior, pair_log_likelihoods,
-                             scoring_texts)
-from moto_rl.reward import chunked_windows
+from moto_rl.ranking import (SCORES, chunked_windows, combine_scores, get_prior, instruction_posterior,
+                             pair_log_likelihoods, scoring_texts)
 
 CLASSES = ("expert", "failed", "noisy", "random")
 CHEAP = [s for s in SCORES if s != "posterior"]  # from the conditional and unconditional curves alone

@@ -59,8 +59,8 @@ import torch
 import moto_rl.envs as E
 from moto_rl.envs.evaluate import policy_instruction
 from moto_rl.policy import MotoPolicy
-from moto_rl.ranking import auc, combine_scores, get_prior, score_trajectories
-from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores, chunked_windows
+from moto_rl.ranking import auc, chunked_windows, combine_scores, get_prior, score_trajectories
+from moto_rl.reward import CONTEXTS, REWARD_SCORES, MotionScorer, cap_scores
 
 
 def rollouts(policy: MotoPolicy, task: str, episodes: int, seed: int, steps: int):

@@ -32,15 +32,14 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.prior import MotoPrior
-from moto_rl.ranking import auc
-from moto_rl.reward import chunked_windows
+from moto_rl.ranking import auc, chunked_windows
 from moto_rl.training.checkpoint import latest_checkpoint, load_state
 
 
 def window_bounds(max_steps: int, dt: int, window: int) -> list[tuple[int, int]]:
     """Env-step ranges [lo, hi) of the chunked reward windows of a ``max_steps`` episode: pair p
     (1-based, covering steps (p-1)*dt .. p*dt) is paid at step index p*dt - 1; the windows are
-    ``moto_rl.reward.chunked_windows``, the last one reaching to the episode's end."""
+    ``moto_rl.ranking.chunked_windows``, the last one reaching to the episode's end."""
     windows = chunked_windows(max_steps // dt, window)
     return [(lo * dt, hi * dt if k < len(windows) - 1 else max_steps) for k, (lo, hi) in enumerate(windows)]
 

@@ -66,6 +66,14 @@ def key_frames(traj: np.ndarray | Episode, prior: MotoPrior) -> tuple[np.ndarray
     return frames[::prior.dt], np.arange(0, len(frames), prior.dt)
 
 
+def chunked_windows(n_pairs: int, window: int) -> list[tuple[int, int]]:
+    """The windows a trajectory of ``n_pairs`` pairs is scored in, here and in MotoReward's
+    ``"chunked"`` context, as 0-based pair ranges ``[lo, hi)``: ``(0, W), (W, 2W), ...``, the last
+    one cut at ``n_pairs``; none when there are no pairs. Pair ``p`` (0-based) covers env steps
+    ``p * dt .. (p + 1) * dt``."""
+    return [(lo, min(lo + window, n_pairs)) for lo in range(0, n_pairs, window)]
+
+
 @torch.no_grad()
 def pair_log_likelihoods(trajectories: Sequence[np.ndarray | Episode], instructions: Sequence[str],
                          model: str | MotoPrior = "moto-metaworld", batch_size: int = 64
@@ -89,8 +97,8 @@ def pair_log_likelihoods(trajectories: Sequence[np.ndarray | Episode], instructi
                              f"least {prior.dt + 1} env-rate frames")
         ids = prior.motion_ids(frames)  # (S, 8)
         per_traj.append((len(ids), steps[1:]))
-        for w in range(0, len(ids), T):
-            chunk = ids[w:w + T]
+        for w, hi in chunked_windows(len(ids), T):
+            chunk = ids[w:hi]
             n = len(chunk)
             pad = torch.zeros((T, chunk.shape[1]), dtype=torch.long, device=chunk.device)
             pad[:n] = chunk
@@ -110,7 +118,7 @@ def pair_log_likelihoods(trajectories: Sequence[np.ndarray | Episode], instructi
     per_instr = [torch.cat(x).numpy() for x in lp]  # (W, T) each
     out, wi = [], 0
     for n, steps in per_traj:
-        nw = -(-n // T)
+        nw = len(chunked_windows(n, T))
         out.append((np.stack([x[wi:wi + nw].reshape(-1)[:n] for x in per_instr]), steps))
         wi += nw
     return out

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from moto_rl.prior import MotoPrior
-from moto_rl.ranking import combine_scores
+from moto_rl.ranking import chunked_windows, combine_scores
 
 logger = logging.getLogger(__name__)
 MODES = ("conditional", "joint")
@@ -44,13 +44,6 @@ def cap_scores(raw: np.ndarray, pair_numbers, cap: np.ndarray) -> np.ndarray:
     at ``cap[n - 1]`` (the last level for pairs past its end). NaN stays NaN."""
     idx = np.minimum(np.asarray(pair_numbers), len(cap)) - 1
     return np.minimum(raw, cap[idx])
-
-
-def chunked_windows(n_pairs: int, window: int) -> list[tuple[int, int]]:
-    """The ``"chunked"`` context's windows over an episode of ``n_pairs`` pairs, as 0-based pair
-    ranges ``[lo, hi)``: ``(0, W), (W, 2W), ...``, the last one cut at ``n_pairs``; none when there
-    are no pairs. Pair ``p`` (0-based) covers env steps ``p * dt .. (p + 1) * dt``."""
-    return [(lo, min(lo + window, n_pairs)) for lo in range(0, n_pairs, window)]
 
 
 @dataclass
