@@ -267,15 +267,16 @@ class GPTTask:
             b["contrast_u"] = torch.rand(len(idx), generator=generator)  # one per clip, dropped or not
         return b
 
-    def _contrast(self, model: MotoGPT, b: dict, out, negatives: list[str] | None = None):
-        """(lp_own - lp_neg) per instructed clip of ``b`` (an empty tensor when there is none), with the
-        negatives sampled (training) or given."""
-        sel = [i for i, t in enumerate(b["instructions"]) if t != NULL_INSTRUCTION]
+    def _contrast(self, model: MotoGPT, b: dict, out, nearest: bool = False):
+        """(lp_own - lp_neg) per clip of ``b`` that is instructed with a training task's
+        instruction (an empty tensor when there is none); negatives sampled, or the nearest."""
+        sel = [i for i, t in enumerate(b["instructions"])
+               if t != NULL_INSTRUCTION and b["own"][i] in self.negatives.index]
         if not sel:
             return torch.zeros(0, device=self.device)
         own = [b["own"][i] for i in sel]
-        if negatives is None:
-            negatives = self.negatives.sample(model, own, b["contrast_u"][sel])
+        negatives = (self.negatives.nearest(model, own) if nearest
+                     else self.negatives.sample(model, own, b["contrast_u"][sel]))
         ids, mask = b["ids"][sel].to(self.device), b["mask"][sel].to(self.device)
         neg = model(first_frames=b["frames"][sel].to(self.device), instructions=negatives,
                     latent_motion_ids=ids, latent_mask=mask)
@@ -307,12 +308,8 @@ class GPTTask:
                 sums[k] = sums.get(k, 0.0) + v * w
             ce += out.loss_motion.item() * w
             n += w
-            if self.negatives is not None:
-                own = [t for t in b["instructions"] if t in self.negatives.index]
-                b = {**b, "own": b["instructions"],
-                     "instructions": [t if t in self.negatives.index else NULL_INSTRUCTION for t in b["instructions"]]}
-                if own:
-                    wins.extend((self._contrast(model, b, out, self.negatives.nearest(model, own)) > 0).tolist())
+            if self.negatives is not None:  # held-out clips carry their canonical instruction
+                wins.extend((self._contrast(model, {**b, "own": b["instructions"]}, out, nearest=True) > 0).tolist())
         res = {**{k: v / n for k, v in sums.items()}, "motion_ce": ce / n}
         if wins:
             res["contrast_acc"] = float(np.mean(wins))
