@@ -27,7 +27,7 @@ import numpy as np
 
 from moto_rl.ranking import get_prior, pair_log_likelihoods
 
-CLASSES = ("expert", "failed", "noisy", "random")  # ranking.py's group layout
+SCORED = ("expert", "failed")  # the classes of ranking.py's cached groups this reads
 PAIRS = ("drawer-open:drawer-close,plate-slide:plate-slide-back,handle-pull:handle-press,"  # both trained
          "door-open:door-close,window-open:window-close,faucet-open:faucet-close,"  # the opposite held out
          "door-close:door-open,window-close:window-open,faucet-close:faucet-open,"  # held out, trained words
@@ -35,12 +35,12 @@ PAIRS = ("drawer-open:drawer-close,plate-slide:plate-slide-back,handle-pull:hand
 
 
 def cached_groups(cache: Path, task: str, n: int) -> list[dict[str, np.ndarray]]:
-    """The first ``n`` cached groups of ``task``, by seed."""
+    """The expert and the purposeful failure of the first ``n`` cached groups of ``task``, by seed."""
     paths = sorted(cache.glob(f"{task}_*.npz"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))[:n]
     groups = []
     for p in paths:
         with np.load(p) as z:
-            groups.append({c: z[c] for c in CLASSES})
+            groups.append({c: z[c] for c in SCORED})
     return groups
 
 
@@ -50,8 +50,8 @@ def swap_gaps(prior, task: str, other: str, groups) -> dict[str, np.ndarray]:
     texts = [prior.instruction(task), "", prior.instruction(other)]
     out = {k: [] for k in ("expert_own", "expert_other", "failed_own", "failed_other")}
     for g in groups:
-        lls = pair_log_likelihoods([g["expert"], g["failed"]], texts, prior)
-        for name, (ll, _) in zip(("expert", "failed"), lls):
+        lls = pair_log_likelihoods([g[c] for c in SCORED], texts, prior)
+        for name, (ll, _) in zip(SCORED, lls):
             out[f"{name}_own"].append(float((ll[0] - ll[1]).mean()))
             out[f"{name}_other"].append(float((ll[2] - ll[1]).mean()))
     return {k: np.array(v) for k, v in out.items()}
