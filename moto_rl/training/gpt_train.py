@@ -188,7 +188,8 @@ def clip_log_prob(logits: torch.Tensor, ids: torch.Tensor, mask: torch.Tensor) -
 class InstructionNegatives:
     """Negative instructions for the contrast: for a clip of task instruction ``a``, another
     training instruction ``b`` with probability ``softmax_b(cos(a, b) / temperature)``, ``cos`` the
-    text encoder's mean-pooled cosine similarity (computed once, on first use)."""
+    text encoder's mean-pooled cosine similarity. Both are computed once, on first use: the
+    instructions are fixed for the run."""
 
     def __init__(self, instructions: list[str], temperature: float):
         self.texts = sorted(set(instructions) - {NULL_INSTRUCTION})
@@ -198,6 +199,8 @@ class InstructionNegatives:
         self.index = {t: i for i, t in enumerate(self.texts)}
         self.temperature = temperature
         self.cos: torch.Tensor | None = None  # (N, N)
+        self._probs: torch.Tensor | None = None  # (N, N)
+        self._cdf: torch.Tensor | None = None  # (N, N)
 
     @torch.no_grad()
     def _similarity(self, model: MotoGPT) -> torch.Tensor:
@@ -210,13 +213,16 @@ class InstructionNegatives:
 
     def probabilities(self, model: MotoGPT) -> torch.Tensor:
         """(N, N): row a = the negative distribution for instruction a (0 on the diagonal)."""
-        logits = self._similarity(model) / self.temperature
-        return torch.softmax(logits.fill_diagonal_(float("-inf")), -1)
+        if self._probs is None:
+            logits = self._similarity(model) / self.temperature
+            self._probs = torch.softmax(logits.fill_diagonal_(float("-inf")), -1)
+            self._cdf = self._probs.cumsum(-1)
+        return self._probs
 
     def sample(self, model: MotoGPT, own: list[str], u: torch.Tensor) -> list[str]:
         """One negative per own instruction, drawn by inverse CDF from the uniforms ``u`` (len(own),)."""
-        cdf = self.probabilities(model).cumsum(-1)
-        rows = cdf[[self.index[t] for t in own]]
+        self.probabilities(model)
+        rows = self._cdf[[self.index[t] for t in own]]
         picks = torch.searchsorted(rows, u.reshape(-1, 1).to(rows.dtype)).squeeze(-1).clamp_max(len(self.texts) - 1)
         return [self.texts[int(i)] for i in picks]
 

@@ -197,8 +197,10 @@ class _StubText:
 
     def __init__(self, vectors: dict[str, list[float]]):
         self.vectors = vectors
+        self.calls = 0
 
     def encode(self, texts):
+        self.calls += 1
         feats = torch.tensor([[self.vectors[t]] for t in texts])
         return feats, torch.ones(len(texts), 1, dtype=torch.long)
 
@@ -214,6 +216,7 @@ def test_instruction_negatives_prefer_the_nearest_other_instruction():
     press = sharp.sample(stub, ["press the button"] * 400, u)
     assert "press the button" not in press and press.count("close the drawer") / 400 > 0.99  # cos 0.36 vs 0
     assert sharp.nearest(stub, ["press the button", "close the drawer"]) == ["close the drawer", "open the drawer"]
+    assert stub.text_encoder.calls == 1  # the instructions are encoded once per run, not per step
     flat = gpt_train.InstructionNegatives(train, temperature=100.0)
     share = flat.sample(stub, ["open the drawer"] * 400, u).count("close the drawer") / 400
     assert 0.4 < share < 0.6  # a high temperature: uniform over the others
