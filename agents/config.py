@@ -228,7 +228,8 @@ class TrainConfig:
     action_std: float = field(default=0.0, metadata={"help": "exploration noise at the start of RL: the Gaussian actor's "
                                                              "std per action dimension (the policy's log_std is set "
                                                              "to its log); 0 = keep the policy's (0.3 after "
-                                                             "co-fine-tuning)"})
+                                                             "co-fine-tuning). ppo, sac and sil only: bc and "
+                                                             "sb3-sac ignore the preset's value, and refuse the flag"})
     critic_time: bool = field(default=False, metadata={"help": "the critics also read the fraction of the episode "
                                                                "left (fixed-length episodes: the return-to-go "
                                                                "depends on it); the policy never sees it"})
@@ -297,9 +298,6 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.action_std < 0:
             raise ValueError(f"action_std must be > 0 (or 0 to keep the policy's), got {self.action_std}")
-        if self.action_std and self.algo in ("bc", "sb3-sac"):
-            raise ValueError(f"action_std sets the Moto actor's exploration noise: use --algo ppo, sac or sil, "
-                             f"not {self.algo}")
         for name in ("eval_episodes", "final_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -315,6 +313,19 @@ class TrainConfig:
             if getattr(self, name) % fpb:
                 raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of the {self.algo} "
                                  f"frames_per_batch ({fpb})")
+
+    @property
+    def explores(self) -> bool:
+        """Whether the run samples the Moto actor, so that ``action_std`` applies."""
+        return self.algo in ("ppo", "sac", "sil")
+
+    def check_flags(self, flags: set[str]) -> None:
+        """Refuse flags this run would ignore. Presets may set them for other algos
+        (``configs/train.yaml`` sets ``action_std`` for ppo, sac and sil), a flag naming one is a
+        mistake; called by the CLI with the fields given as flags."""
+        if "action_std" in flags and self.action_std and not self.explores:
+            raise ValueError(f"action_std sets the Moto actor's exploration noise: use --algo ppo, sac or sil, "
+                             f"not {self.algo}")
 
     @property
     def imitation(self) -> ImitationConfig:

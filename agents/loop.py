@@ -99,7 +99,7 @@ class RLRun:
                         cfg.max_steps // moto.dt, (moto.pay_from - 1) * moto.dt, cfg.max_steps // moto.dt * moto.dt)
         tenv = self.env.torchrl
         state_dim = tenv.observation_spec["observation"].shape[-1]
-        if cfg.action_std:
+        if cfg.action_std and cfg.explores:
             policy.set_std(cfg.action_std)  # a resume loads the checkpoint's std over it
         self.actor = make_actor(policy, self.instruction, tenv.action_spec, cfg.precision)
         self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed, cfg.precision)

@@ -35,9 +35,10 @@ per 10k frames, with RESULT lines for the first and last 10k; for runs with self
 (``--set self_imitation_top=0.25``) also how many rollouts the reward kept and how many of those
 really succeeded (``*_self_imitation_kept_success``).
 
-    python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac]
+    python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac] [--config train/sil]
         [--eval-every 5000] [--eval-episodes 10] [--threads 1] [--max-steps 200]
-        [--set ppo.lmbda=1.0 --set ...]   # any other `moto-rl train` setting, for every run
+        [--set ppo.lmbda=1.0 --set ...]   # any other `moto-rl train` setting, for every run, on top
+                                          # of the --config preset's (default: none)
                                           # (action_std: the Moto RL runs only)
         [--final-episodes 50]
 """
@@ -50,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.agents import TrainConfig
-from moto_rl.config import load_config, parse_overrides
+from moto_rl.config import load_config, parse_overrides, read_preset
 from moto_rl.agents.report import fresh_eval
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
@@ -81,6 +82,9 @@ def main() -> None:
                     help="MotoReward windows (chunked | sliding); runs recorded before 2026-12-13 session 3 used sliding")
     ap.add_argument("--max-steps", type=int, default=200,
                     help="env steps per episode, in training and in evaluation (a divisor of the algorithms' frames_per_batch)")
+    ap.add_argument("--config", default="",
+                    help="a `moto-rl train` preset under every run (e.g. train/sil); the flags here and --set "
+                         "go on top of it; default: none, the config's own defaults")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="any other `moto-rl train` setting for every run, dotted keys allowed "
                          "(e.g. ppo.lmbda=1.0, sac.frames_per_batch=250); repeatable")
@@ -96,6 +100,11 @@ def main() -> None:
     unknown = [a for a in algos if a not in RUNS]
     if unknown:  # before any training: a typo must not surface after an hour of the runs before it
         ap.error(f"unknown algo {unknown[0]!r} in --algos; choose from {', '.join(RUNS)}")
+    if args.config:
+        try:
+            read_preset(args.config)
+        except ValueError as exc:
+            ap.error(str(exc))
     if not policy and not args.report_only:  # the default recipe's co-fine-tuned start, shared by every run
         from moto_rl.prior import MotoPrior
 
@@ -120,12 +129,13 @@ def main() -> None:
                            max_steps=args.max_steps, eval_every=args.eval_every, ckpt_every=args.eval_every,
                            eval_episodes=args.eval_episodes, out=str(run_dir),
                            resume=(run_dir / "checkpoints").is_dir(), threads=args.threads,
-                           reward_context=args.reward_context, progress=False, demo_data=args.data)
+                           reward_context=args.reward_context, progress=False, demo_data=args.data,
+                           final_episodes=0)  # the finals are this script's (--final-episodes)
                 # the exploration noise is the Moto actor's: the imitation-only control samples no
                 # actions and SB3's SAC has its own actor, so the setting does not reach them
                 noiseless = RUNS[algo][0] in ("bc", "sb3-sac")
                 own = {k: v for k, v in sets.items() if not (k == "action_std" and noiseless)}
-                rep = train(load_config(TrainConfig, overrides={**run, **own}))
+                rep = train(load_config(TrainConfig, args.config or None, overrides={**run, **own}))
             reports.setdefault(algo, []).append(dict(rep, seed=seed))
             print(f"{algo} seed {seed}: {[(e['frames'], e['success_rate']) for e in rep['evals']]}", flush=True)
     # a run extended past this budget (a later, longer benchmark) is read at the budget

@@ -4,7 +4,9 @@ Every command has a dataclass config. Values come, in order of precedence, from
 
 1. command-line flags (``--episodes 20``, ``--model.n_layer 4``; nested fields use dots),
 2. a YAML preset (``--config collect`` finds ``configs/collect.yaml``; a path works too); without
-   ``--config``, the command's own ``configs/<command>.yaml`` when it exists,
+   ``--config``, the command's own ``configs/<command>.yaml`` when it exists. A preset may start
+   from another with ``base: <preset>`` and then list only what it changes (``configs/train/sil.yaml``
+   is ``base: train`` plus the self-imitation keys),
 3. the dataclass defaults.
 
 Unknown keys are errors that name the key and list the allowed ones. Configs validate themselves in
@@ -134,12 +136,30 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def read_preset(name: str, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A preset's keys, on top of its ``base:`` preset's (followed recursively; a cycle is an error)."""
+    path = find_preset(name).resolve()
+    if path in _seen:
+        chain = " -> ".join(str(p.name) for p in (*_seen, path))
+        raise ValueError(f"config preset {name!r} is its own base: {chain}")
+    loaded = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(loaded, dict):
+        raise ValueError(f"config preset {str(path)!r} must be a mapping of keys, got {type(loaded).__name__}")
+    base = loaded.pop("base", None)
+    if base is None:
+        return loaded
+    if not isinstance(base, str):
+        raise ValueError(f"'base' in config preset {str(path)!r} names another preset, got {base!r}")
+    merged = read_preset(base, (*_seen, path))
+    _deep_update(merged, loaded)
+    return merged
+
+
 def load_config(cls: type[T], preset: str | None = None, overrides: dict[str, Any] | None = None) -> T:
-    """Defaults <- YAML preset <- overrides (dotted keys allowed)."""
+    """Defaults <- YAML preset (with its ``base:`` presets under it) <- overrides (dotted keys allowed)."""
     base = to_dict(cls())
     if preset:
-        loaded = yaml.safe_load(find_preset(preset).read_text()) or {}
-        _deep_update(base, loaded)
+        _deep_update(base, read_preset(preset))
     for k, v in (overrides or {}).items():
         _set_path(base, k, v)
     return from_dict(cls, base)
@@ -194,4 +214,7 @@ def config_from_args(cls: type[T], args: argparse.Namespace, default_preset: str
     preset = getattr(args, "config", None)
     if not preset and default_preset and (config_dir() / f"{default_preset}.yaml").is_file():
         preset = default_preset
-    return load_config(cls, preset, overrides)
+    cfg = load_config(cls, preset, overrides)
+    if check := getattr(cfg, "check_flags", None):  # flags the config would ignore in this setting
+        check(set(overrides))
+    return cfg

@@ -1,4 +1,5 @@
 import argparse
+import dataclasses
 from dataclasses import dataclass, field
 
 import pytest
@@ -90,6 +91,57 @@ def test_command_presets_are_the_cli_defaults(monkeypatch):
         assert got == load_config(cls, name)
         flagged = config_from_args(cls, parser.parse_args(["--task", "door-open"]), default_preset=name)
         assert flagged.task == "door-open"
+    # the preset's action_std (for ppo, sac and sil) does not stop the two algos that ignore it;
+    # only a flag for it does
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, TrainConfig)
+    for flags in (["--algo", "bc"], ["--algo", "sb3-sac", "--reward", "env"]):
+        cfg = config_from_args(TrainConfig, parser.parse_args(flags), default_preset="train")
+        assert cfg.action_std == 0.1 and not cfg.explores
+        with pytest.raises(ValueError, match=f"exploration noise: use --algo ppo, sac or sil, not {flags[1]}"):
+            config_from_args(TrainConfig, parser.parse_args([*flags, "--action-std", "0.2"]), default_preset="train")
+    assert config_from_args(TrainConfig, parser.parse_args(["--action-std", "0.2"]), default_preset="train").explores
+
+
+def test_a_preset_extends_its_base(tmp_path):
+    @dataclasses.dataclass
+    class Inner:
+        lr: float = 1.0
+        n_layer: int = 2
+
+    @dataclasses.dataclass
+    class Outer:
+        steps: int = 1
+        name: str = "a"
+        model: Inner = dataclasses.field(default_factory=Inner)
+
+    (tmp_path / "root.yaml").write_text("steps: 5\nmodel:\n  lr: 0.5\n  n_layer: 3\n")
+    (tmp_path / "mid.yaml").write_text(f"base: {tmp_path / 'root.yaml'}\nmodel:\n  n_layer: 4\n")
+    (tmp_path / "leaf.yaml").write_text(f"base: {tmp_path / 'mid.yaml'}\nname: leaf\n")
+    cfg = load_config(Outer, str(tmp_path / "leaf.yaml"), {"steps": 7})
+    assert (cfg.steps, cfg.name, cfg.model.lr, cfg.model.n_layer) == (7, "leaf", 0.5, 4)  # nested keys merge
+    (tmp_path / "root.yaml").write_text(f"base: {tmp_path / 'leaf.yaml'}\n")
+    with pytest.raises(ValueError, match="is its own base: leaf.yaml -> mid.yaml -> root.yaml -> leaf.yaml"):
+        load_config(Outer, str(tmp_path / "leaf.yaml"))
+    (tmp_path / "root.yaml").write_text("base: [train]\n")
+    with pytest.raises(ValueError, match=r"'base' in config preset .*root.yaml' names another preset, got \['train'\]"):
+        load_config(Outer, str(tmp_path / "root.yaml"))
+    (tmp_path / "root.yaml").write_text("base: nope\n")
+    with pytest.raises(ValueError, match="'nope' not found; available presets"):
+        load_config(Outer, str(tmp_path / "root.yaml"))
+
+
+def test_the_two_stage_train_presets_change_only_their_own_keys():
+    from moto_rl.agents import TrainConfig
+
+    base = dataclasses.asdict(load_config(TrainConfig, "train"))
+    for name, algo, own in (("train/bc", "bc", {"algo", "bc_schedule"}),
+                            ("train/sil", "sil", {"algo", "bc_schedule", "self_imitation_top", "self_imitation_group",
+                                                  "self_imitation_start", "self_imitation_demo_share"})):
+        cfg = load_config(TrainConfig, name)
+        got = dataclasses.asdict(cfg)
+        assert cfg.algo == algo and {k for k in base if base[k] != got[k]} == own
+        assert (got["frames"], got["max_steps"], got["ppo"]) == (base["frames"], base["max_steps"], base["ppo"])
 
 
 def test_key_value_overrides_parse_like_yaml_and_name_a_bad_item():

@@ -873,3 +873,19 @@ def test_sac_critic_benchmark_reads_a_checkpoint(assets, tmp_path, capsys, monke
     monkeypatch.setattr(sys, "argv", ["sac_critic.py", "--checkpoint", str(ppo_ckpt)])
     with pytest.raises(SystemExit, match="not a SAC checkpoint"):
         runpy.run_path(script, run_name="__main__")
+
+
+def test_train_benchmark_refuses_an_unknown_preset_before_training(monkeypatch, capsys, tmp_path):
+    """benchmarks/train.py --config: a preset that does not resolve stops the benchmark at once,
+    naming the presets there are, not after the co-fine-tuning and the runs before it."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = str(Path(__file__).parents[2] / "benchmarks" / "train.py")
+    monkeypatch.setattr(sys, "argv", ["train.py", "--config", "train/nope", "--out", str(tmp_path / "bench")])
+    with pytest.raises(SystemExit) as exc:
+        runpy.run_path(script, run_name="__main__")
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "'train/nope' not found" in err and "train/sil" in err
+    assert not (tmp_path / "bench").exists()

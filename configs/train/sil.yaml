@@ -1,0 +1,12 @@
+# Grouped self-imitation (`--algo sil`): MotoReward ranks each group of 4 consecutive tries from one
+# start state; a group's best joins the imitation clips when its return is above the median of the
+# last ranked episodes; imitation alone trains, half of each batch from the demos, no RL gradient.
+# Stage 2 of the two-stage recipe (README, "moto-rl train"): from the 3-demo policy after 50k frames
+# of `--config train/bc`, 0.84 -> 0.99 / 1.00 on 100 fresh episodes (benchmarks/RESULTS.md).
+base: train
+algo: sil
+bc_schedule: constant
+self_imitation_top: 0.5          # the median cut
+self_imitation_group: 4          # tries per start state
+self_imitation_start: 32         # episodes ranked before any is kept
+self_imitation_demo_share: 0.5   # share of each imitation batch drawn from the demos
