@@ -2,7 +2,8 @@
 # start state; a group's best joins the imitation clips when its return is above the median of the
 # last ranked episodes; imitation alone trains, half of each batch from the demos, no RL gradient.
 # Stage 2 of the two-stage recipe (README, "moto-rl train"): from the 3-demo policy after 50k frames
-# of `--config train/bc`, 0.84 -> 0.99 / 1.00 on 100 fresh episodes (benchmarks/RESULTS.md).
+# of `--config train/bc` (0.83-0.84), 0.99 / 1.00 / 0.86 / 0.71 on 100 fresh episodes over 4 seeds
+# (benchmarks/RESULTS.md): the finals follow how clean the kept set stays.
 base: train
 algo: sil
 bc_schedule: constant
