@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ALGOS = ("ppo", "sac", "sb3-sac", "bc", "sil")
+EXPLORING_ALGOS = ("ppo", "sac", "sil")  # they sample the Moto actor, so its noise (action_std) applies
 REWARDS = ("moto", "env", "moto+success", "none")
 MOTO_REWARDS = ("moto", "moto+success")  # the rewards MotoReward computes
 REWARD_CAPS = ("none", "demos")
@@ -317,7 +318,7 @@ class TrainConfig:
     @property
     def explores(self) -> bool:
         """Whether the run samples the Moto actor, so that ``action_std`` applies."""
-        return self.algo in ("ppo", "sac", "sil")
+        return self.algo in EXPLORING_ALGOS
 
     def check_flags(self, flags: set[str]) -> None:
         """Refuse flags this run would ignore. Presets may set them for other algos

@@ -52,6 +52,7 @@ import numpy as np
 
 from moto_rl.agents import TrainConfig
 from moto_rl.config import load_config, parse_overrides, read_preset
+from moto_rl.agents.config import EXPLORING_ALGOS
 from moto_rl.agents.report import fresh_eval
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
@@ -133,7 +134,7 @@ def main() -> None:
                            final_episodes=0)  # the finals are this script's (--final-episodes)
                 # the exploration noise is the Moto actor's: the imitation-only control samples no
                 # actions and SB3's SAC has its own actor, so the setting does not reach them
-                noiseless = RUNS[algo][0] in ("bc", "sb3-sac")
+                noiseless = RUNS[algo][0] not in EXPLORING_ALGOS
                 own = {k: v for k, v in sets.items() if not (k == "action_std" and noiseless)}
                 rep = train(load_config(TrainConfig, args.config or None, overrides={**run, **own}))
             reports.setdefault(algo, []).append(dict(rep, seed=seed))

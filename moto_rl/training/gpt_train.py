@@ -199,8 +199,7 @@ class InstructionNegatives:
         self.index = {t: i for i, t in enumerate(self.texts)}
         self.temperature = temperature
         self.cos: torch.Tensor | None = None  # (N, N)
-        self._probs: torch.Tensor | None = None  # (N, N)
-        self._cdf: torch.Tensor | None = None  # (N, N)
+        self._dist: tuple[torch.Tensor, torch.Tensor] | None = None  # probabilities and their row CDFs
 
     @torch.no_grad()
     def _similarity(self, model: MotoGPT) -> torch.Tensor:
@@ -211,18 +210,20 @@ class InstructionNegatives:
             self.cos = (pooled @ pooled.T).float().cpu()
         return self.cos
 
+    def _distribution(self, model: MotoGPT) -> tuple[torch.Tensor, torch.Tensor]:
+        if self._dist is None:
+            logits = self._similarity(model) / self.temperature
+            probs = torch.softmax(logits.fill_diagonal_(float("-inf")), -1)
+            self._dist = probs, probs.cumsum(-1)
+        return self._dist
+
     def probabilities(self, model: MotoGPT) -> torch.Tensor:
         """(N, N): row a = the negative distribution for instruction a (0 on the diagonal)."""
-        if self._probs is None:
-            logits = self._similarity(model) / self.temperature
-            self._probs = torch.softmax(logits.fill_diagonal_(float("-inf")), -1)
-            self._cdf = self._probs.cumsum(-1)
-        return self._probs
+        return self._distribution(model)[0]
 
     def sample(self, model: MotoGPT, own: list[str], u: torch.Tensor) -> list[str]:
         """One negative per own instruction, drawn by inverse CDF from the uniforms ``u`` (len(own),)."""
-        self.probabilities(model)
-        rows = self._cdf[[self.index[t] for t in own]]
+        rows = self._distribution(model)[1][[self.index[t] for t in own]]
         picks = torch.searchsorted(rows, u.reshape(-1, 1).to(rows.dtype)).squeeze(-1).clamp_max(len(self.texts) - 1)
         return [self.texts[int(i)] for i in picks]
 
