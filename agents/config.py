@@ -226,6 +226,11 @@ class TrainConfig:
                                                                    "only each group's best return can be kept, so "
                                                                    "no start state gives more than one; "
                                                                    "1 = every episode its own state"})
+    self_imitation_floor: bool = field(default=False, metadata={"help": "self-imitation: the cut never falls below "
+                                                                        "the one the first 64 ranked episodes set "
+                                                                        "(the start policy's rollouts), so a policy "
+                                                                        "that gets worse cannot lower the bar to its "
+                                                                        "own failures"})
     action_std: float = field(default=0.0, metadata={"help": "exploration noise at the start of RL: the Gaussian actor's "
                                                              "std per action dimension (the policy's log_std is set "
                                                              "to its log); 0 = keep the policy's (0.3 after "
@@ -289,11 +294,11 @@ class TrainConfig:
         if self.self_imitation_group < 1:
             raise ValueError(f"self_imitation_group must be >= 1 episodes per start state, got "
                              f"{self.self_imitation_group}")
-        if ((self.self_imitation_start or self.self_imitation_demo_share or self.self_imitation_group > 1)
+        if ((self.self_imitation_start or self.self_imitation_demo_share or self.self_imitation_group > 1
+             or self.self_imitation_floor)
                 and not self.self_imitation_top):
-            raise ValueError("self_imitation_start, self_imitation_demo_share and self_imitation_group shape "
-                             "self-imitation: turn it on "
-                             "with --self-imitation-top")
+            raise ValueError("self_imitation_start, self_imitation_demo_share, self_imitation_group and "
+                             "self_imitation_floor shape self-imitation: turn it on with --self-imitation-top")
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints", "self_imitation_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -72,7 +72,8 @@ def make_self_imitation(cfg: TrainConfig, clips: DemoClips, prior, task: str,
     frame_step = int(clips.episodes[0].meta.get("frame_step", 1))
     return SelfImitation(clips, cfg.self_imitation_top, cfg.self_imitation_keep, frame_step,
                          {"task": task, "instruction": instruction}, tokenize, start=cfg.self_imitation_start,
-                         demo_share=cfg.self_imitation_demo_share, group=cfg.self_imitation_group)
+                         demo_share=cfg.self_imitation_demo_share, group=cfg.self_imitation_group,
+                         floor=cfg.self_imitation_floor)
 
 
 class RLRun:

@@ -23,6 +23,14 @@ the threshold: best-of-k rejection sampling per start state. Without groups the 
 comes mostly from the start states the policy already solves; with them each state gives at most
 one rollout, its best try, so those states can no longer fill the buffer, and a state the
 stochastic actor solves once in k tries counts as much as one it always solves.
+
+The threshold is relative: when the policy gets worse, the last window's returns fall and so does
+the bar, and the worse policy's failures start to clear it (in the rebuilt 4-seed run of the
+two-stage recipe, the two seeds that ended lowest kept most failures exactly when their threshold
+had dropped far below its early values, ``benchmarks/RESULTS.md``). With ``floor`` on the
+threshold never falls below the one the first ``RANK_WINDOW`` ranked episodes set, the start
+policy's rollouts: a rollout is kept only if it ranks among the top of both the recent window and
+the start's. Until the window first fills the two cuts are the same.
 """
 from __future__ import annotations
 
@@ -39,13 +47,14 @@ RANK_WINDOW = 64  # episodes whose returns set the selection threshold
 
 class SelfImitation:
     def __init__(self, demos: DemoClips, top: float, keep: int, frame_step: int, meta: dict[str, Any],
-                 tokenize=None, start: int = 0, demo_share: float = 0.0, group: int = 1):
+                 tokenize=None, start: int = 0, demo_share: float = 0.0, group: int = 1, floor: bool = False):
         """``demos``: the imitation term's expert clips; ``frame_step``: env steps between stored
         frames (the demos'); ``meta``: task and instruction of the kept episodes; ``tokenize``:
         episodes -> motion ids (the prior's tokenizer), or None when the policy predicts none;
         ``start``: episodes ranked before any is kept; ``demo_share``: share of each imitation
         batch drawn from the demos (0 = uniform over demo and kept samples); ``group``: consecutive
-        episodes of a batch that share a start state, of which only the best can be kept."""
+        episodes of a batch that share a start state, of which only the best can be kept; ``floor``:
+        the threshold never falls below the first ``RANK_WINDOW`` ranked episodes' cut."""
         if not 0 < top < 1:
             raise ValueError(f"self-imitation top fraction must be in (0, 1), got {top}")
         if start < 0:
@@ -55,10 +64,11 @@ class SelfImitation:
         self.demos, self.top, self.keep, self.frame_step = demos, top, keep, frame_step
         if group < 1:
             raise ValueError(f"self-imitation group must be >= 1 episodes per start state, got {group}")
-        self.start, self.demo_share, self.group = start, demo_share, group
+        self.start, self.demo_share, self.group, self.floor = start, demo_share, group, floor
         self.meta, self.tokenize = {**meta, "policy": "self", "frame_step": frame_step}, tokenize
         self.returns: list[float] = []
         self.ranked = 0  # episodes ranked so far (``returns`` holds the last RANK_WINDOW)
+        self.first: list[float] = []  # the first RANK_WINDOW ranked returns (``floor``'s cut)
         self.episodes: list[Episode] = []
         self.ids: list[np.ndarray] = []
 
@@ -70,12 +80,17 @@ class SelfImitation:
         if len(rets) % self.group:  # checked before the ranking window takes the batch in
             raise ValueError(f"a batch of {len(rets)} episodes does not split into groups of {self.group}")
         self.returns = (self.returns + rets.tolist())[-RANK_WINDOW:]
+        self.first = (self.first + rets.tolist())[:RANK_WINDOW]
         self.ranked += len(rets)
         threshold = float(np.quantile(self.returns, 1 - self.top))
+        metrics = {}
+        if self.floor:
+            floor = float(np.quantile(self.first, 1 - self.top))
+            threshold, metrics["sil_floor"] = max(threshold, floor), floor
         # each group's best episode (group 1: every episode)
         best = np.arange(0, len(rets), self.group) + rets.reshape(-1, self.group).argmax(1)
         chosen = [int(i) for i in best if rets[i] >= threshold] if self.ranked >= self.start else []
-        metrics = {"sil_threshold": threshold, "sil_kept_batch": float(len(chosen))}
+        metrics.update(sil_threshold=threshold, sil_kept_batch=float(len(chosen)))
         if chosen:
             pix = batch["pixels"].reshape(len(rets), max_steps, *batch["pixels"].shape[-3:]).numpy()
             last = nxt["pixels"].reshape(pix.shape)[:, -1].numpy()
@@ -114,7 +129,8 @@ class SelfImitation:
     # checkpoints hold tensors and plain lists only (``torch.load(weights_only=True)``)
     def state_dict(self) -> dict[str, Any]:
         eps = self.episodes
-        state: dict[str, Any] = {"returns": list(self.returns), "ranked": self.ranked, "n": len(eps)}
+        state: dict[str, Any] = {"returns": list(self.returns), "first": list(self.first), "ranked": self.ranked,
+                                 "n": len(eps)}
         if eps:
             state.update(frames=torch.from_numpy(np.stack([e.frames for e in eps])),
                          actions=torch.from_numpy(np.stack([e.actions for e in eps])),
@@ -128,6 +144,10 @@ class SelfImitation:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.returns = [float(r) for r in state["returns"]]
         self.ranked = int(state.get("ranked", len(self.returns)))  # runs saved before it was recorded
+        if "first" not in state and self.floor:  # saved before ``floor`` existed: its cut cannot be rebuilt
+            raise ValueError("this checkpoint does not hold the first ranked returns that --self-imitation-floor "
+                             "needs (saved before the flag existed); resume it without the flag")
+        self.first = [float(r) for r in state.get("first", [])]
         self.episodes, self.ids = [], []
         for i in range(int(state["n"])):
             self.episodes.append(self._episode(state["frames"][i].numpy(), state["frame_index"].numpy(),

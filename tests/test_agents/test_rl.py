@@ -503,6 +503,39 @@ def test_self_imitation_start_waits_for_ranked_episodes_and_resumes_the_count():
     assert m["sil_kept_batch"] == 1 and len(again.episodes) == 1  # 8 ranked: the 6.0 episode is in the top 0.25
 
 
+def test_self_imitation_floor_keeps_the_start_policys_bar_when_the_returns_fall():
+    """Without the floor the cut follows the last 64 returns down, and a worse policy's episodes
+    clear it; with it the first 64 ranked episodes' cut stays the lowest bar, also after a resume."""
+    from moto_rl.agents.self_imitation import RANK_WINDOW, SelfImitation
+    from moto_rl.policy import DemoClips
+
+    demos = DemoClips([demo(s) for s in range(2)], None, dt=2, steps=2, chunk=2)
+    lo, hi = -np.ones(4, np.float32), np.ones(4, np.float32)
+    good, worse = [5.0, 4.0, 6.0, 3.0], [1.0, 2.0, 0.5, 3.0]
+    kept = {}
+    for floor in (False, True):
+        sil = SelfImitation(demos, top=0.5, keep=64, frame_step=2, meta={"task": "reach", "instruction": "reach"},
+                            floor=floor)
+        for _ in range(RANK_WINDOW // 4):  # the start policy's window: cut 4.5
+            m = sil.add(_sil_batch(4, 8, good), 8, lo, hi)
+        assert m["sil_threshold"] == 4.5 and m["sil_kept_batch"] == 2  # the two cuts agree until the policy changes
+        if floor:
+            sil, resumed = SelfImitation(demos, top=0.5, keep=64, frame_step=2, floor=True,
+                                         meta={"task": "reach", "instruction": "reach"}), sil
+            sil.load_state_dict(resumed.state_dict())
+        for _ in range(RANK_WINDOW // 4):  # the policy gets worse: the window's own cut falls to 1.5
+            m = sil.add(_sil_batch(4, 8, worse), 8, lo, hi)
+        kept[floor] = m["sil_kept_batch"]
+        assert m["sil_threshold"] == (4.5 if floor else 1.5)
+        assert (m.get("sil_floor") == 4.5) if floor else "sil_floor" not in m
+    assert kept == {False: 2, True: 0}  # the worse policy's 2.0 and 3.0 get in only without the floor
+    old = sil.state_dict()
+    del old["first"]  # a checkpoint from before the floor existed
+    with pytest.raises(ValueError, match="resume it without the flag"):
+        SelfImitation(demos, top=0.5, keep=64, frame_step=2, meta={}, floor=True).load_state_dict(old)
+    SelfImitation(demos, top=0.5, keep=64, frame_step=2, meta={}).load_state_dict(old)  # without the floor it loads
+
+
 def test_self_imitation_demo_share_fixes_the_demos_part_of_each_batch():
     from moto_rl.agents.self_imitation import SelfImitation, SharedClips
     from moto_rl.policy import DemoClips
@@ -651,6 +684,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
      "self_imitation_start must be >= 0 episodes, got -64"),
     (["--self-imitation-start", "64"], "turn it on with --self-imitation-top"),
     (["--self-imitation-group", "4"], "turn it on with --self-imitation-top"),
+    (["--self-imitation-floor", "true"], "turn it on with --self-imitation-top"),
     (["--self-imitation-top", "0.2", "--self-imitation-group", "0"],
      "self_imitation_group must be >= 1 episodes per start state, got 0"),
     (["--self-imitation-top", "0.2", "--self-imitation-group", "3", "--max_steps", "125",
