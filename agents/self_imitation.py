@@ -30,7 +30,9 @@ two-stage recipe, the two seeds that ended lowest kept most failures exactly whe
 had dropped far below its early values, ``benchmarks/RESULTS.md``). With ``floor`` on the
 threshold never falls below the one the first ``RANK_WINDOW`` ranked episodes set, the start
 policy's rollouts: a rollout is kept only if it ranks among the top of both the recent window and
-the start's. Until the window first fills the two cuts are the same.
+the start's. Until the window first fills the two cuts are the same. Measured there, it kept one
+of the two seeds' buffers free of failures (0.86 -> 0.93) but not the other's, whose failures
+scored like its successes (0.71 -> 0.64): it is off by default.
 """
 from __future__ import annotations
 

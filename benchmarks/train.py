@@ -51,11 +51,11 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.agents import TrainConfig
-from moto_rl.config import load_config, parse_overrides, read_preset
 from moto_rl.agents.config import EXPLORING_ALGOS
 from moto_rl.agents.report import fresh_eval
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
+from moto_rl.config import load_config, parse_overrides, read_preset
 
 NAMES = {"ppo": "ppo_moto", "sac": "sac_moto", "sb3-sac": "sb3_sac_env", "bc": "imitation_only",
          "ppo-env": "ppo_env", "ppo-zero": "ppo_zero", "sil": "sil_moto"}

@@ -3,7 +3,8 @@
 # last ranked episodes; imitation alone trains, half of each batch from the demos, no RL gradient.
 # Stage 2 of the two-stage recipe (README, "moto-rl train"): from the 3-demo policy after 50k frames
 # of `--config train/bc` (0.83-0.84), 0.99 / 1.00 / 0.86 / 0.71 on 100 fresh episodes over 4 seeds
-# (benchmarks/RESULTS.md): the finals follow how clean the kept set stays.
+# (benchmarks/RESULTS.md). A kept set with failures in it ends low, but a clean one is not enough:
+# seed 3 ends at 0.66 with 0.97 of its last 32 kept real successes.
 base: train
 algo: sil
 bc_schedule: constant
