@@ -4,6 +4,11 @@ The policy is anything with ``act_chunk(frames (1, H, W, 3) uint8, [instruction]
 (a :class:`moto_rl.policy.MotoPolicy`, for instance). ``execute_steps`` actions of each chunk are
 run before the policy looks again. An episode ends at its first success (its length is the number
 of env steps taken to succeed) or after ``max_steps`` (length ``max_steps``).
+
+``sample=True`` evaluates the stochastic actor instead of its mean: each executed action is drawn
+from a Normal around the policy's unclipped chunk action with the policy's learned std (what RL
+rollouts run, with ``execute_steps=1`` and mode ``readout``), from a generator seeded by the
+episode's seed, so a sampled evaluation is as repeatable as a deterministic one.
 """
 from __future__ import annotations
 
@@ -52,10 +57,12 @@ def policy_instruction(policy, task: str) -> str:
 def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_steps: int = 200,
                     execute_steps: int | None = None, mode: str | None = None, record: int = 0,
                     instruction: str | None = None, progress: bool = False,
-                    obs_key: str = "pixels") -> EvalResult:
+                    obs_key: str = "pixels", sample: bool = False) -> EvalResult:
     """Run ``episodes`` episodes from seeds ``seed, seed + 1, ...``; keep frames of the first ``record``.
 
     ``obs_key="state"`` feeds the policy the simulator state instead of the frames (baselines).
+    ``sample=True`` draws the actions from the policy's Gaussian (module docstring); it needs a
+    :class:`~moto_rl.policy.MotoPolicy` (``chunk_mean`` and ``std``).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -64,6 +71,9 @@ def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_step
     k = execute_steps or cfg.execute_steps
     if not 1 <= k <= cfg.chunk_size:
         raise ValueError(f"execute_steps must be in [1, {cfg.chunk_size}], got {k}")
+    if sample and not (hasattr(policy, "chunk_mean") and hasattr(policy, "std")):
+        raise ValueError(f"sample=True needs a policy with a Gaussian actor (chunk_mean and std), "
+                         f"got {type(policy).__name__}")
     text = instruction or policy_instruction(policy, spec.name)
     env = make(task, image_size=cfg.image_size, camera=cfg.camera, max_episode_steps=max_steps)
     result = EvalResult(task=spec.name)
@@ -72,8 +82,12 @@ def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_step
             obs, _ = env.reset(seed=seed + e)
             frames = [obs["pixels"]] if e < record else None
             total, success, t, done = 0.0, False, 0, False
+            noise = np.random.default_rng(seed + e) if sample else None
             while not done:
-                chunk = np.asarray(policy.act_chunk(obs[obs_key][None], [text], mode))[0]
+                if noise is None:
+                    chunk = np.asarray(policy.act_chunk(obs[obs_key][None], [text], mode))[0]
+                else:
+                    chunk = sampled_chunk(policy, obs[obs_key][None], text, mode, noise)
                 for a in chunk[:k]:
                     obs, reward, terminated, truncated, info = env.step(a)
                     t += 1
@@ -92,3 +106,15 @@ def evaluate_policy(policy, task: str, episodes: int, seed: int = 1000, max_step
     finally:
         env.close()
     return result
+
+
+def sampled_chunk(policy, frames: np.ndarray, text: str, mode: str | None, noise: np.random.Generator) -> np.ndarray:
+    """One chunk (chunk, A) of actions drawn from ``Normal(chunk_mean, std)``, clipped to the action
+    bounds afterwards (as the env clips a rollout's unclipped sample)."""
+    import torch
+
+    with torch.no_grad():
+        mean = policy.chunk_mean(frames, [text], mode)[0].float().cpu().numpy()
+        std = policy.std().float().cpu().numpy()
+    c = policy.config
+    return np.clip(mean + std * noise.standard_normal(mean.shape), c.action_low, c.action_high)

@@ -20,6 +20,8 @@ class EvalConfig:
     max_steps: int = 200
     mode: str = field(default="", metadata={"help": "readout | generate; empty = the policy's own"})
     execute_steps: int = field(default=0, metadata={"help": "actions per chunk executed; 0 = the policy's own"})
+    sample: bool = field(default=False, metadata={"help": "draw each action from the policy's Gaussian (its "
+                                                          "learned std, as RL rollouts do) instead of its mean"})
     gif_episodes: int = field(default=3, metadata={"help": "episodes written to the GIF"})
     out: str = field(default="", metadata={"help": "folder for eval_<task>.json/.gif; empty = the policy folder"})
 
@@ -51,6 +53,6 @@ def run(cfg: EvalConfig) -> dict:
     policy = MotoPolicy.from_pretrained(cfg.policy).eval()
     res = evaluate_policy(policy, cfg.task, cfg.episodes, seed=cfg.seed, max_steps=cfg.max_steps,
                           execute_steps=cfg.execute_steps or None, mode=cfg.mode or None,
-                          record=cfg.gif_episodes, progress=True)
+                          record=cfg.gif_episodes, progress=True, sample=cfg.sample)
     out = Path(cfg.out) if cfg.out else Path(cfg.policy)
     return save_eval(res, out)

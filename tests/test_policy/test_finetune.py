@@ -136,3 +136,25 @@ def test_multi_task_finetune_conditions_on_each_instruction(tmp_path):
     f = np.stack([demo(0).frames[0]] * 2)
     a = policy.act_chunk(f, ["reach the goal position", "open the drawer"])
     assert not torch.allclose(a[0], a[1])  # same frame, different instruction, different actions
+
+
+def test_sampled_eval_is_repeatable_centred_on_the_mean_and_refused_without_a_gaussian():
+    from moto_rl.envs.evaluate import evaluate_policy
+
+    torch.manual_seed(0)
+    policy = MotoPolicy.from_prior(tiny_prior(dt=2, steps=3), act_dim=4,
+                                   tasks={"reach": "reach the goal position"}).eval()
+    kw = dict(task="reach", episodes=2, seed=7, max_steps=6, execute_steps=1, mode="readout")
+    mean = evaluate_policy(policy, **kw).returns
+    policy.set_std(float(np.exp(policy.config.log_std_min)))  # std 0.0067: the samples sit on the mean
+    assert np.allclose(evaluate_policy(policy, sample=True, **kw).returns, mean, rtol=0, atol=0.02)
+    policy.set_std(1.0)
+    first, again = (evaluate_policy(policy, sample=True, **kw).returns for _ in range(2))
+    assert first == again                                    # seeded by the episode's seed
+    assert not np.allclose(first, mean, rtol=0, atol=0.02)  # and the noise is there (0.1-0.2 apart)
+
+    class MeanOnly:  # a policy with no Gaussian (the SB3 adapter, for instance)
+        config, act_chunk = policy.config, policy.act_chunk
+
+    with pytest.raises(ValueError, match="sample=True needs a policy with a Gaussian actor.*MeanOnly"):
+        evaluate_policy(MeanOnly(), sample=True, **kw)
