@@ -19,6 +19,10 @@ REWARD_SPANS = ("all", "last")
 PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
 ADVANTAGE_NORMS = ("minibatch", "batch", "none")
+RESET_SEED_STRIDE = 1_000_000  # training episode i of run seed s starts from env seed s * 1e6 + i
+# What a run config written before a setting existed ran with, where that differs from the setting's
+# default: a resume compares the missing key as this value (and refuses the new default, naming it).
+LEGACY_SETTINGS = {"reset_seed_stride": 1}
 STD_LR_HELP = ("learning rate of the action std (the policy's log_std); 0 = the policy's lr. At the "
                "fine-tuning lr the std hardly moves in a run, so exploration noise stays at its initial value")
 
@@ -193,6 +197,10 @@ class TrainConfig:
     keep_checkpoints: int = 2
     out: str = field(default="runs/train", metadata={"help": "run folder"})
     seed: int = 0
+    reset_seed_stride: int = field(default=RESET_SEED_STRIDE, metadata={
+        "help": "training episode i of seed s starts from env seed s * stride + i (one seed per group with "
+                "self-imitation groups), so different seeds train on disjoint start states; 1 reproduces runs "
+                "recorded before this setting existed, whose seeds s and s + 1 shared all but one start state"})
     resume: bool = field(default=False, metadata={"help": "continue the run in OUT from its newest checkpoint"})
     wandb: bool = field(default=False, metadata={"help": "also log to wandb (offline unless WANDB_MODE says otherwise)"})
     threads: int = field(default=0, metadata={"help": "torch threads; 0 = torch's default"})
@@ -291,6 +299,8 @@ class TrainConfig:
             raise ValueError(f"self_imitation_start must be >= 0 episodes, got {self.self_imitation_start}")
         if not 0 <= self.self_imitation_demo_share < 1:
             raise ValueError(f"self_imitation_demo_share must be in [0, 1), got {self.self_imitation_demo_share}")
+        if self.reset_seed_stride < 1:
+            raise ValueError(f"reset_seed_stride must be >= 1, got {self.reset_seed_stride}")
         if self.self_imitation_group < 1:
             raise ValueError(f"self_imitation_group must be >= 1 episodes per start state, got "
                              f"{self.self_imitation_group}")
@@ -378,11 +388,12 @@ def check_run_config(cfg: TrainConfig, run_dir: Path) -> None:
         now["prior_sha256"] = prior_sha256(cfg.prior)
     if path.is_file():
         before = json.loads(path.read_text())
-        # a setting added after the run started compares as its default, which keeps the old behaviour
+        # a setting added after the run started compares as its default, which keeps the old behaviour,
+        # or as what the run ran with where a new default changed it (LEGACY_SETTINGS)
         defaults = json.loads(json.dumps(asdict(type(cfg)())))
         for k, v in defaults.items():
             if k not in before:
-                before[k] = v
+                before[k] = LEGACY_SETTINGS.get(k, v)
             elif isinstance(v, dict) and isinstance(before[k], dict):
                 before[k] = {**v, **before[k]}
         same_prior = "prior_sha256" in before and before.get("prior_sha256") == now.get("prior_sha256")

@@ -1,10 +1,13 @@
 """The training env: pixels + state, the chosen reward, resets seeded by the frame counter.
 
-Reset seeds come from the number of env frames taken so far (``seed + frames // max_steps``):
+Reset seeds come from the number of env frames taken so far (``seed * stride + frames // max_steps``):
 episodes have a fixed length, so the i-th training episode always starts from the same state,
 in an unbroken run and in one resumed from a checkpoint (which restores the frame counter).
-With ``repeat`` = k, k consecutive episodes share a seed (``seed + frames // max_steps // k``):
-self-imitation's groups, several tries from one start state.
+With ``repeat`` = k, k consecutive episodes share a seed (``seed * stride + frames // max_steps // k``):
+self-imitation's groups, several tries from one start state. ``stride`` (``--reset-seed-stride``,
+``RESET_SEED_STRIDE`` by default) keeps the runs of different seeds on disjoint start states; with
+``stride`` 1 (every run recorded before it existed) run seeds s and s + 1 shared all but one of
+their start states, one episode (or group) apart, and differed mostly in their action noise.
 
 With ``time_left`` the state the critics read (never the policy, which sees pixels) ends in the
 fraction of the episode still to come, 1 at reset and 0 at the last step: with fixed-length
@@ -18,15 +21,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from moto_rl.agents.config import RESET_SEED_STRIDE
 from moto_rl.envs import MotoReward, make, to_torchrl
 
 
 class FrameSeededResets(gym.Wrapper):
-    def __init__(self, env: gym.Env, seed: int, max_steps: int, frames: int = 0, repeat: int = 1):
+    def __init__(self, env: gym.Env, seed: int, max_steps: int, frames: int = 0, repeat: int = 1,
+                 stride: int = RESET_SEED_STRIDE):
         super().__init__(env)
         if repeat < 1:
             raise ValueError(f"repeat must be >= 1 episodes per reset seed, got {repeat}")
-        self.base_seed, self.max_steps, self.frames, self.repeat = seed, max_steps, frames, repeat
+        if stride < 1:
+            raise ValueError(f"stride must be >= 1 reset seeds between run seeds, got {stride}")
+        self.base_seed, self.max_steps, self.frames, self.repeat = seed * stride, max_steps, frames, repeat
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         # The caller's seed is ignored on purpose: the frame counter decides (see module docstring).
@@ -71,7 +78,7 @@ class TrainEnv:
 
     def __init__(self, task: str, reward: str, prior, max_steps: int, seed: int, success_bonus: float = 1.0,
                  context: str = "chunked", cap_reference=None, time_left: bool = False, span: str = "all",
-                 repeat: int = 1):
+                 repeat: int = 1, stride: int = RESET_SEED_STRIDE):
         base = make(task, image_size=prior.info.image_size, camera=prior.info.camera,
                     max_episode_steps=max_steps)
         self.moto: MotoReward | None = None
@@ -86,7 +93,7 @@ class TrainEnv:
             if span == "last":  # from the first pair of the episode's last chunked window on
                 self.moto.set_pay_from(self.moto.scorer.last_window_start(max_steps // self.moto.dt))
             env = self.moto
-        self.seeded = FrameSeededResets(env, seed, max_steps, repeat=repeat)
+        self.seeded = FrameSeededResets(env, seed, max_steps, repeat=repeat, stride=stride)
         self.torchrl = to_torchrl(TimeLeft(self.seeded, max_steps) if time_left else self.seeded)
 
     def state_dict(self) -> dict[str, Any]:

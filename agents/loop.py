@@ -91,7 +91,7 @@ class RLRun:
                                                                                   "expert", cfg.demos)
         self.env = TrainEnv(spec.name, cfg.reward, prior, cfg.max_steps, cfg.seed, cfg.success_bonus,
                             cfg.reward_context, cap_reference, cfg.critic_time, cfg.reward_span,
-                            repeat=cfg.self_imitation_group)
+                            repeat=cfg.self_imitation_group, stride=cfg.reset_seed_stride)
         if self.env.moto is not None and self.env.moto.cap is not None:
             logger.info("MotoReward capped at the demos' per-pair values: %s", np.round(self.env.moto.cap, 3).tolist())
         if self.env.moto is not None and self.env.moto.pay_from > 1:

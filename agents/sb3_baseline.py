@@ -108,7 +108,7 @@ def run_sb3_sac(cfg: TrainConfig) -> dict[str, Any]:
     run_dir = Path(cfg.out)
     run_dir.mkdir(parents=True, exist_ok=True)
     seeded = FrameSeededResets(make(cfg.task, obs_mode="state", max_episode_steps=cfg.max_steps),
-                               cfg.seed, cfg.max_steps)
+                               cfg.seed, cfg.max_steps, stride=cfg.reset_seed_stride)
     sc = cfg.sac
     model = SAC("MlpPolicy", seeded, learning_rate=sc.critic_lr, buffer_size=sc.buffer_size,
                 learning_starts=sc.warmup_frames, batch_size=max(sc.batch_size, 256), tau=sc.tau, gamma=sc.gamma,

@@ -610,11 +610,17 @@ def test_grouped_resets_repeat_each_seed():
                 env.step(np.zeros(1, np.float32))
         return env.env.seeds
 
-    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4, repeat=3), 7) == [10, 10, 10, 11, 11, 11, 12]
-    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4), 3) == [10, 11, 12]
-    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4, frames=16, repeat=3), 3) == [11, 11, 12]
+    old = dict(stride=1)  # the runs recorded before reset_seed_stride: seed + episode
+    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4, repeat=3, **old), 7) == [10, 10, 10, 11, 11, 11, 12]
+    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4, **old), 3) == [10, 11, 12]
+    assert episode_seeds(FrameSeededResets(Seeds(), seed=10, max_steps=4, frames=16, repeat=3, **old), 3) == [11, 11, 12]
+    # the default: seeds 2 and 3 start from disjoint states (with stride 1 they shared all but one)
+    two, three = (episode_seeds(FrameSeededResets(Seeds(), seed=s, max_steps=4, repeat=2), 6) for s in (2, 3))
+    assert two == [2_000_000] * 2 + [2_000_001] * 2 + [2_000_002] * 2 and not set(two) & set(three)
     with pytest.raises(ValueError, match="repeat must be >= 1"):
         FrameSeededResets(Seeds(), seed=10, max_steps=4, repeat=0)
+    with pytest.raises(ValueError, match="stride must be >= 1 reset seeds between run seeds, got 0"):
+        FrameSeededResets(Seeds(), seed=10, max_steps=4, stride=0)
 
 
 @pytest.mark.parametrize("shape", [{}, {"self_imitation_demo_share": 0.5}])
@@ -668,6 +674,7 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--ppo.advantage_norm", "episode"], "ppo advantage_norm must be one of ('minibatch', 'batch', 'none'), got 'episode'"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
+    (["--reset-seed-stride", "0"], "reset_seed_stride must be >= 1, got 0"),
     (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
     (["--algo", "bc", "--self-imitation-top", "0.2"], "self-imitation learns from rollouts"),
     (["--algo", "sil"], "--algo sil imitates the rollouts the reward ranks highest"),
@@ -805,6 +812,21 @@ def test_a_setting_added_after_a_run_started_resumes_at_its_default(assets, tmp_
         check_run_config(config(assets, run_dir, resume=True,
                                 ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, std_lr=0.01)), run_dir)
     check_run_config(config(assets, run_dir, resume=True), run_dir)
+
+
+def test_a_run_started_before_reset_seed_stride_resumes_only_with_its_old_resets(assets, tmp_path):
+    """A new default that changes behaviour: a run config without the key ran with stride 1, so a
+    resume at the new default is refused by name, and resumes with --reset-seed-stride 1."""
+    from moto_rl.agents.config import check_run_config
+
+    run_dir = tmp_path / "run"
+    check_run_config(config(assets, run_dir), run_dir)
+    old = json.loads((run_dir / "run_config.json").read_text())
+    del old["reset_seed_stride"]
+    (run_dir / "run_config.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="reset_seed_stride: 1 -> 1000000"):
+        check_run_config(config(assets, run_dir, resume=True), run_dir)
+    check_run_config(config(assets, run_dir, resume=True, reset_seed_stride=1), run_dir)
 
 
 def test_without_policy_it_cofinetunes_one_first(assets, tmp_path):
