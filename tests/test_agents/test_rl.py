@@ -800,14 +800,26 @@ def test_action_std_sets_the_start_noise_and_a_resume_keeps_the_trained_one(asse
         run(config(assets, tmp_path / "tiny", action_std=1e-5))
 
 
+def _run_config_without(assets, run_dir, *keys):
+    """A run's run_config.json as written before the settings ``keys`` existed ("ppo.std_lr": nested)."""
+    from moto_rl.agents.config import check_run_config
+
+    check_run_config(config(assets, run_dir), run_dir)
+    old = json.loads((run_dir / "run_config.json").read_text())
+    for key in keys:
+        *parents, last = key.split(".")
+        d = old
+        for part in parents:
+            d = d[part]
+        del d[last]
+    (run_dir / "run_config.json").write_text(json.dumps(old))
+
+
 def test_a_setting_added_after_a_run_started_resumes_at_its_default(assets, tmp_path):
     from moto_rl.agents.config import check_run_config
 
     run_dir = tmp_path / "run"
-    check_run_config(config(assets, run_dir), run_dir)
-    old = json.loads((run_dir / "run_config.json").read_text())
-    del old["ppo"]["std_lr"], old["success_bonus"]  # as written before these settings existed
-    (run_dir / "run_config.json").write_text(json.dumps(old))
+    _run_config_without(assets, run_dir, "ppo.std_lr", "success_bonus")
     with pytest.raises(ValueError, match="another config \\(ppo: "):
         check_run_config(config(assets, run_dir, resume=True,
                                 ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, std_lr=0.01)), run_dir)
@@ -820,10 +832,7 @@ def test_a_run_started_before_reset_seed_stride_resumes_only_with_its_old_resets
     from moto_rl.agents.config import check_run_config
 
     run_dir = tmp_path / "run"
-    check_run_config(config(assets, run_dir), run_dir)
-    old = json.loads((run_dir / "run_config.json").read_text())
-    del old["reset_seed_stride"]
-    (run_dir / "run_config.json").write_text(json.dumps(old))
+    _run_config_without(assets, run_dir, "reset_seed_stride")
     with pytest.raises(ValueError, match="reset_seed_stride: 1 -> 1000000"):
         check_run_config(config(assets, run_dir, resume=True), run_dir)
     check_run_config(config(assets, run_dir, resume=True, reset_seed_stride=1), run_dir)
@@ -893,10 +902,7 @@ def test_resume_compares_the_prior_by_content_not_name(assets, tmp_path):
         check_run_config(config(assets, run_dir, prior=str(copy), resume=True), run_dir)
     # a run config from before prior identities were recorded: compared by name, then backfilled
     legacy = tmp_path / "legacy"
-    check_run_config(config(assets, legacy), legacy)
-    old = json.loads((legacy / "run_config.json").read_text())
-    del old["prior_sha256"]
-    (legacy / "run_config.json").write_text(json.dumps(old))
+    _run_config_without(assets, legacy, "prior_sha256")
     with pytest.raises(ValueError, match="prior: "):
         check_run_config(config(assets, legacy, prior=str(copy), resume=True), legacy)
     check_run_config(config(assets, legacy, resume=True), legacy)
