@@ -22,6 +22,7 @@ ADVANTAGE_NORMS = ("minibatch", "batch", "none")
 RESET_SEED_STRIDE = 1_000_000  # training episode i of run seed s starts from env seed s * 1e6 + i
 # What a run config written before a setting existed ran with, where that differs from the setting's
 # default: a resume compares the missing key as this value (and refuses the new default, naming it).
+# Top-level settings only (a nested dataclass's missing keys compare as their defaults).
 LEGACY_SETTINGS = {"reset_seed_stride": 1}
 STD_LR_HELP = ("learning rate of the action std (the policy's log_std); 0 = the policy's lr. At the "
                "fine-tuning lr the std hardly moves in a run, so exploration noise stays at its initial value")
@@ -301,6 +302,10 @@ class TrainConfig:
             raise ValueError(f"self_imitation_demo_share must be in [0, 1), got {self.self_imitation_demo_share}")
         if self.reset_seed_stride < 1:
             raise ValueError(f"reset_seed_stride must be >= 1, got {self.reset_seed_stride}")
+        last_reset = self.seed * self.reset_seed_stride + self.frames // max(self.max_steps, 1)
+        if self.seed < 0 or last_reset >= 2**31:  # env seeds must fit numpy's RandomState (dm_control)
+            raise ValueError(f"seed {self.seed} with reset_seed_stride {self.reset_seed_stride} gives reset seeds up to "
+                             f"{last_reset}; allowed: 0 <= seed * stride + frames / max_steps < 2**31")
         if self.self_imitation_group < 1:
             raise ValueError(f"self_imitation_group must be >= 1 episodes per start state, got "
                              f"{self.self_imitation_group}")

@@ -21,7 +21,9 @@ class EvalConfig:
     mode: str = field(default="", metadata={"help": "readout | generate; empty = the policy's own"})
     execute_steps: int = field(default=0, metadata={"help": "actions per chunk executed; 0 = the policy's own"})
     sample: bool = field(default=False, metadata={"help": "draw each action from the policy's Gaussian (its "
-                                                          "learned std, as RL rollouts do) instead of its mean"})
+                                                          "learned std) instead of its mean, as RL rollouts do "
+                                                          "(then mode and execute_steps default to readout and "
+                                                          "1); written to eval_<task>_sampled.json"})
     gif_episodes: int = field(default=3, metadata={"help": "episodes written to the GIF"})
     out: str = field(default="", metadata={"help": "folder for eval_<task>.json/.gif; empty = the policy folder"})
 
@@ -34,15 +36,17 @@ class EvalConfig:
             raise ValueError(f"gif_episodes must be >= 0, got {self.gif_episodes}")
 
 
-def save_eval(result, out: Path, scale: int = 3) -> dict:
-    """Print and write ``eval_<task>.json`` (+ ``.gif`` of the recorded episodes) under ``out``."""
+def save_eval(result, out: Path, scale: int = 3, name: str = "", settings: dict | None = None) -> dict:
+    """Print and write ``eval_<task><name>.json`` (the summary and the evaluation's ``settings``) and
+    a ``.gif`` of the recorded episodes under ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    summary = result.summary()
-    atomic_write_text(out / f"eval_{result.task}.json", json.dumps(summary, indent=2))
+    summary = {**result.summary(), **(settings or {})}
+    stem = f"eval_{result.task}{name}"
+    atomic_write_text(out / f"{stem}.json", json.dumps(summary, indent=2))
     if result.videos:
-        write_gif(out / f"eval_{result.task}.gif", np.concatenate(result.videos), scale, fps=20)
+        write_gif(out / f"{stem}.gif", np.concatenate(result.videos), scale, fps=20)
     print(f"{result.task}: success rate {result.success_rate:.2f} over {len(result.successes)} episodes, "
-          f"mean episode length {result.mean_length:.1f} steps -> {out / f'eval_{result.task}.json'}")
+          f"mean episode length {result.mean_length:.1f} steps -> {out / f'{stem}.json'}")
     return summary
 
 
@@ -51,8 +55,13 @@ def run(cfg: EvalConfig) -> dict:
     from moto_rl.policy import MotoPolicy
 
     policy = MotoPolicy.from_pretrained(cfg.policy).eval()
+    # sampled: the actor RL collects with (one read-out action per step), unless told otherwise
+    execute_steps = cfg.execute_steps or (1 if cfg.sample else policy.config.execute_steps)
+    mode = cfg.mode or ("readout" if cfg.sample else policy.config.mode)
     res = evaluate_policy(policy, cfg.task, cfg.episodes, seed=cfg.seed, max_steps=cfg.max_steps,
-                          execute_steps=cfg.execute_steps or None, mode=cfg.mode or None,
-                          record=cfg.gif_episodes, progress=True, sample=cfg.sample)
+                          execute_steps=execute_steps, mode=mode, record=cfg.gif_episodes, progress=True,
+                          sample=cfg.sample)
     out = Path(cfg.out) if cfg.out else Path(cfg.policy)
-    return save_eval(res, out)
+    settings = {"seed": cfg.seed, "max_steps": cfg.max_steps, "mode": mode, "execute_steps": execute_steps,
+                "sample": cfg.sample}
+    return save_eval(res, out, name="_sampled" if cfg.sample else "", settings=settings)

@@ -675,6 +675,8 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
     (["--reset-seed-stride", "0"], "reset_seed_stride must be >= 1, got 0"),
+    (["--seed", "3000"], "seed 3000 with reset_seed_stride 1000000 gives reset seeds up to 3000000400; allowed"),
+    (["--seed", "-1"], "seed -1 with reset_seed_stride 1000000"),
     (["--self-imitation-top", "1.5"], "self_imitation_top must be in [0, 1), got 1.5"),
     (["--algo", "bc", "--self-imitation-top", "0.2"], "self-imitation learns from rollouts"),
     (["--algo", "sil"], "--algo sil imitates the rollouts the reward ranks highest"),
@@ -836,6 +838,23 @@ def test_a_run_started_before_reset_seed_stride_resumes_only_with_its_old_resets
     with pytest.raises(ValueError, match="reset_seed_stride: 1 -> 1000000"):
         check_run_config(config(assets, run_dir, resume=True), run_dir)
     check_run_config(config(assets, run_dir, resume=True, reset_seed_stride=1), run_dir)
+
+
+def test_both_trainers_reset_with_the_configured_stride(assets, tmp_path, monkeypatch):
+    import moto_rl.agents.sb3_baseline as sb3
+
+    assert rl_run(config(assets, tmp_path / "a", seed=2)).env.seeded.base_seed == 2_000_000
+    assert rl_run(config(assets, tmp_path / "b", seed=2, reset_seed_stride=1)).env.seeded.base_seed == 2
+
+    class Built(Exception):
+        pass
+
+    def spy(env, seed, max_steps, **kw):
+        raise Built(seed * kw["stride"])
+
+    monkeypatch.setattr(sb3, "FrameSeededResets", spy)
+    with pytest.raises(Built, match="^5$"):
+        sb3.run_sb3_sac(config(assets, tmp_path / "sb3", algo="sb3-sac", reward="env", seed=5, reset_seed_stride=1))
 
 
 def test_without_policy_it_cofinetunes_one_first(assets, tmp_path):

@@ -112,7 +112,12 @@ def test_finetune_and_eval_cli(demo_dir, tmp_path, capsys):
                  "--gif_episodes", "1", "--out", str(tmp_path / "ev")]) == 0
     assert "success rate" in capsys.readouterr().out
     ev = json.loads((tmp_path / "ev" / "eval_reach.json").read_text())
-    assert ev["episodes"] == 2 and 0.0 <= ev["success_rate"] <= 1.0
+    assert ev["episodes"] == 2 and 0.0 <= ev["success_rate"] <= 1.0 and ev["sample"] is False
+    assert main(["eval", "--task", "reach", "--policy", str(out), "--episodes", "1", "--max_steps", "4",
+                 "--gif_episodes", "0", "--out", str(tmp_path / "ev"), "--sample", "true"]) == 0
+    sampled = json.loads((tmp_path / "ev" / "eval_reach_sampled.json").read_text())
+    assert (sampled["sample"], sampled["mode"], sampled["execute_steps"]) == (True, "readout", 1)
+    assert json.loads((tmp_path / "ev" / "eval_reach.json").read_text()) == ev  # the mean-action file is kept
 
 
 def test_finetune_unknown_task_is_named(tmp_path):
@@ -150,7 +155,8 @@ def test_sampled_eval_is_repeatable_centred_on_the_mean_and_refused_without_a_ga
     assert np.allclose(evaluate_policy(policy, sample=True, **kw).returns, mean, rtol=0, atol=0.02)
     policy.set_std(1.0)
     first, again = (evaluate_policy(policy, sample=True, **kw).returns for _ in range(2))
-    assert first == again                                    # seeded by the episode's seed
+    assert first == again                                    # seeded by the episode's seed:
+    assert evaluate_policy(policy, sample=True, **{**kw, "seed": 8, "episodes": 1}).returns == first[1:]
     assert not np.allclose(first, mean, rtol=0, atol=0.02)  # and the noise is there (0.1-0.2 apart)
 
     class MeanOnly:  # a policy with no Gaussian (the SB3 adapter, for instance)
