@@ -91,3 +91,53 @@ def load_model_weights(model, ckpt: Path) -> None:
     load_state_dict_strict(model, load_file(str(ckpt / "model" / "model.safetensors")),
                            source=str(ckpt), skip_prefixes=model._skip_prefixes())
 
+
+
+def average_model_checkpoints(ckpts: list[Path], out: Path) -> Path:
+    """The uniform average of the models in ``ckpts`` (each ``<ckpt>/model``, one architecture),
+    written to ``out`` as a ``save_pretrained`` folder: every floating-point tensor is the mean over
+    the checkpoints (computed in float64, stored in its own dtype); every other tensor (counters,
+    integer buffers) must be equal in all of them and is copied. Checkpoint weight averaging in the
+    manner of SWA / "model soups": the mean of late iterates of one run, whose noise it averages
+    away. Written atomically; returns ``out``."""
+    from safetensors.torch import load_file, save_file
+
+    if not ckpts:
+        raise ValueError("average_model_checkpoints needs at least one checkpoint, got none")
+    folders = [Path(c) / "model" for c in ckpts]
+    for f in folders:
+        if not (f / "model.safetensors").is_file():
+            raise ValueError(f"{f}: no model.safetensors (expected a checkpoint folder written by save_checkpoint)")
+    config = (folders[0] / "config.json").read_text()
+    for f in folders[1:]:
+        if (f / "config.json").read_text() != config:
+            raise ValueError(f"{f}/config.json differs from {folders[0]}/config.json: only checkpoints of one "
+                             f"model can be averaged")
+    states = [load_file(str(f / "model.safetensors")) for f in folders]
+    keys = set(states[0])
+    for f, s in zip(folders[1:], states[1:]):
+        if set(s) != keys:
+            raise ValueError(f"{f}: its tensors differ from {folders[0]}'s "
+                             f"(missing {sorted(keys - set(s))[:3]}, extra {sorted(set(s) - keys)[:3]})")
+    mean: dict[str, torch.Tensor] = {}
+    for k, t in states[0].items():
+        if t.is_floating_point():
+            mean[k] = (sum(s[k].double() for s in states) / len(states)).to(t.dtype)
+        else:
+            for f, s in zip(folders[1:], states[1:]):
+                if not torch.equal(s[k], t):
+                    raise ValueError(f"{f}: non-float tensor {k} differs from {folders[0]}'s; cannot average")
+            mean[k] = t.clone()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        save_file(mean, str(tmp / "model.safetensors"))
+        (tmp / "config.json").write_text(config)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
