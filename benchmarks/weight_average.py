@@ -5,7 +5,8 @@ the policy weights of the run's newest k checkpoints are averaged uniformly
 (``moto_rl.training.checkpoint.average_model_checkpoints``, into ``<run>/average_last<k>``) and
 evaluated like a final (deterministic, ``--episodes`` fresh episodes from seed 100000 on, the
 runs' ``--max-steps``; cached in ``<run>/average_last<k>_eval_<n>ep_<steps>steps.json``). k = 1 is
-the newest checkpoint itself, the run's final. Checkpoints are what the run kept: pass
+the newest checkpoint itself, the run's final (evaluated as ``<run>/final`` into the final's cache,
+``final_eval_<n>ep_<steps>steps.json``, which ``benchmarks/train.py --final-episodes`` shares). Checkpoints are what the run kept: pass
 ``--set ckpt_every=2000 --set keep_checkpoints=25`` to a 50k-frame run to keep one per batch.
 
 The averaged policy is only evaluated, never trained further or used to collect, so a run's
@@ -36,6 +37,14 @@ def parse_ints(text: str) -> list[int]:
     return values
 
 
+def final_frames(run: Path) -> int | None:
+    """The frames of the run's ``final`` policy (from its report), None when it has none yet."""
+    report = run / "report.json"
+    if not (run / "final").is_dir() or not report.is_file():
+        return None
+    return int(json.loads(report.read_text())["frames"])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run folders (each with checkpoints/ and run_config.json)")
@@ -54,11 +63,15 @@ def main() -> None:
         steps = args.max_steps or int(cfg["max_steps"])
         for k in lasts:
             chosen = ckpts[-k:]
-            folder = chosen[0] / "model" if k == 1 else average_model_checkpoints(chosen, run / f"average_last{k}")
             frames = [int(c.name) for c in chosen]
-            cache = run / f"average_last{k}_eval_{args.episodes}ep_{steps}steps.json"
-            # ``frames`` in the cache key: a later average over other checkpoints is recomputed
-            rate = fresh_eval(folder, cfg["task"], args.episodes, steps, cache, frames[0] * 10**9 + frames[-1])
+            if k == 1 and final_frames(run) == frames[-1]:
+                # the run's final is its newest checkpoint's model: share the final's cache (benchmarks/train.py's)
+                folder, cache, key = run / "final", run / f"final_eval_{args.episodes}ep_{steps}steps.json", frames[-1]
+            else:
+                folder = chosen[0] / "model" if k == 1 else average_model_checkpoints(chosen, run / f"average_last{k}")
+                cache = run / f"average_last{k}_eval_{args.episodes}ep_{steps}steps.json"
+                key = frames[0] * 10**9 + frames[-1]  # a later average over other checkpoints is recomputed
+            rate = fresh_eval(folder, cfg["task"], args.episodes, steps, cache, key)
             table[k].append(rate)
             print(f"{run}: last {k} checkpoints (frames {frames[0]}-{frames[-1]}): "
                   f"{rate:.3f} on {args.episodes} fresh episodes", flush=True)
