@@ -35,25 +35,33 @@ def set_rng_state(state: dict[str, Any]) -> None:
                          state["numpy_has_gauss"], state["numpy_gauss"]))
 
 
+def write_folder_atomically(folder: Path, write: Callable[[Path], None]) -> Path:
+    """``write(tmp)`` fills a temporary folder beside ``folder``, which then replaces ``folder`` by a
+    rename: readers see the old folder or the new one, never a half-written one."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+    try:
+        write(tmp)
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return folder
+
+
 def save_checkpoint(run_dir: Path, step: int, model, state: dict[str, Any], keep: int = 2,
                     extra: Callable[[Path], None] | None = None) -> Path:
     """Write ``checkpoints/<step>`` via a temporary folder + rename; keep the newest ``keep``.
     ``extra(folder)`` may write more files (a replay buffer) before the rename."""
-    ckpt_root = run_dir / "checkpoints"
-    ckpt_root.mkdir(parents=True, exist_ok=True)
-    final = ckpt_root / f"{step:08d}"
-    tmp = Path(tempfile.mkdtemp(dir=ckpt_root, prefix=f".{step:08d}."))
-    try:
+    def write(tmp: Path) -> None:
         model.save_pretrained(tmp / "model")
         torch.save(state, tmp / "state.pt")
         if extra is not None:
             extra(tmp)
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    final = write_folder_atomically(run_dir / "checkpoints" / f"{step:08d}", write)
     for old in list_checkpoints(run_dir)[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -128,16 +136,8 @@ def average_model_checkpoints(ckpts: list[Path], out: Path) -> Path:
                 if not torch.equal(s[k], t):
                     raise ValueError(f"{f}: non-float tensor {k} differs from {folders[0]}'s; cannot average")
             mean[k] = t.clone()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    def write(tmp: Path) -> None:
         save_file(mean, str(tmp / "model.safetensors"))
         (tmp / "config.json").write_text(config)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+
+    return write_folder_atomically(Path(out), write)
