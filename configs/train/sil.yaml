@@ -2,9 +2,9 @@
 # start state; a group's best joins the imitation clips when its return is above the median of the
 # last ranked episodes; imitation alone trains, half of each batch from the demos, no RL gradient.
 # Stage 2 of the two-stage recipe (README, "moto-rl train"): from the 3-demo policy after 50k frames
-# of `--config train/bc` (0.83-0.84), 0.99 / 1.00 / 0.86 / 0.71 on 100 fresh episodes over 4 seeds
-# (benchmarks/RESULTS.md). A kept set with failures in it ends low, but a clean one is not enough:
-# seed 3 ends at 0.66 with 0.97 of its last 32 kept real successes.
+# of `--config train/bc` (0.83-0.84), 0.97 / 0.91 / 0.90 / 0.94 on 100 fresh episodes over 4 seeds
+# under the default reset stride (0.99 / 1.00 from an earlier start; 0.86 / 0.71 for two seeds
+# under the legacy stride 1; benchmarks/RESULTS.md). A clean kept set is no promise of a high final.
 base: train
 algo: sil
 bc_schedule: constant
