@@ -100,7 +100,6 @@ def load_model_weights(model, ckpt: Path) -> None:
                            source=str(ckpt), skip_prefixes=model._skip_prefixes())
 
 
-
 def average_model_checkpoints(ckpts: list[Path], out: Path) -> Path:
     """The uniform average of the models in ``ckpts`` (each ``<ckpt>/model``, one architecture),
     written to ``out`` as a ``save_pretrained`` folder: every floating-point tensor is the mean over
@@ -136,6 +135,7 @@ def average_model_checkpoints(ckpts: list[Path], out: Path) -> Path:
                 if not torch.equal(s[k], t):
                     raise ValueError(f"{f}: non-float tensor {k} differs from {folders[0]}'s; cannot average")
             mean[k] = t.clone()
+
     def write(tmp: Path) -> None:
         save_file(mean, str(tmp / "model.safetensors"))
         (tmp / "config.json").write_text(config)
