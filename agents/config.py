@@ -19,6 +19,7 @@ REWARD_SPANS = ("all", "last")
 PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
 ADVANTAGE_NORMS = ("minibatch", "batch", "none")
+ADVANTAGES = ("gae", "group")
 RESET_SEED_STRIDE = 1_000_000  # training episode i of run seed s starts from env seed s * 1e6 + i
 # What a run config written before a setting existed ran with, where that differs from the setting's
 # default: a resume compares the missing key as this value (and refuses the new default, naming it).
@@ -125,6 +126,11 @@ class PPOConfig(OptimConfig):
                                                              "approximate KL to the collecting policy exceeds "
                                                              "1.5 x this (the critic and the imitation term "
                                                              "keep their steps); 0 = off"})
+    advantage: str = field(default="gae", metadata={"help": "how advantages are estimated: 'gae' (the critic's "
+                                                         "GAE) or 'group' (each episode's return minus the "
+                                                         "mean return of its start-state group, for every "
+                                                         "step of it; the critic still trains but the actor "
+                                                         "never reads it; needs --self-imitation-group > 1)"})
     advantage_norm: str = field(default="minibatch", metadata={"help": "how advantages are scaled: 'minibatch' "
                                                                    "(torchrl's default: mean 0, std 1 per "
                                                                    "minibatch), 'batch' (once over the whole "
@@ -135,6 +141,8 @@ class PPOConfig(OptimConfig):
         super().__post_init__()
         if self.target_kl < 0:
             raise ValueError(f"ppo target_kl must be >= 0, got {self.target_kl}")
+        if self.advantage not in ADVANTAGES:
+            raise ValueError(f"ppo advantage must be one of {ADVANTAGES}, got {self.advantage!r}")
         if self.advantage_norm not in ADVANTAGE_NORMS:
             raise ValueError(f"ppo advantage_norm must be one of {ADVANTAGE_NORMS}, got {self.advantage_norm!r}")
         if self.minibatch_size < 1 or self.epochs < 1 or self.frames_per_batch < 1:
@@ -314,6 +322,10 @@ class TrainConfig:
                 and not self.self_imitation_top):
             raise ValueError("self_imitation_start, self_imitation_demo_share, self_imitation_group and "
                              "self_imitation_floor shape self-imitation: turn it on with --self-imitation-top")
+        if self.ppo.advantage == "group" and (self.algo != "ppo" or self.self_imitation_group < 2):
+            raise ValueError(f"ppo advantage 'group' compares the tries of one start state: it needs --algo ppo and "
+                             f"--self-imitation-group >= 2 (got --algo {self.algo}, --self-imitation-group "
+                             f"{self.self_imitation_group})")
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints", "self_imitation_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -108,6 +108,8 @@ class RLRun:
         algo_cfg = cfg.sac if cfg.algo == "sac" else cfg.ppo  # bc and sil follow PPO's update schedule
         self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)
+        if cfg.algo == "ppo" and cfg.ppo.advantage == "group":
+            self.algo.use_groups(cfg.max_steps, cfg.self_imitation_group)
         self.frames = 0
         self.evals: list[dict[str, Any]] = []
         self.log_rows: list[dict[str, Any]] = []

@@ -17,7 +17,16 @@ steps train the critic and the imitation term only, so imitation keeps its numbe
 (``minibatch``, the default), one standardisation over the whole batch (``batch``), or none
 (``none``). Standardised advantages make every step full-size whatever the reward says: with a
 reward that says nothing (every reward 0) they are the critic's noise scaled to unit size; raw
-ones shrink the steps as the return stops varying."""
+ones shrink the steps as the return stops varying.
+
+``advantage`` picks the estimator: the critic's GAE (``gae``, the default) or, with start-state
+groups (``--self-imitation-group`` k > 1: k consecutive episodes start from one state), ``group``:
+every step of an episode gets its return minus the mean return of its group, as GRPO (Shao et
+al. 2024) and RLOO do without a critic. MotoReward judges whole episodes better than single steps
+and best between tries from the same state, which is what self-imitation's groups exploit; group
+advantages give PPO's gradient the same comparison. ``advantage_norm`` then scales them as it
+scales GAE's (``batch``: groups whose tries all scored alike get small steps, ``minibatch``
+rescales every minibatch). The critic still trains on GAE's value targets; the actor never reads it."""
 from __future__ import annotations
 
 import torch
@@ -49,6 +58,16 @@ class _ClipPPOLoss(ClipPPOLoss):
         return out
 
 
+def group_advantage(batch: TensorDictBase, max_steps: int, group: int) -> None:
+    """Every frame's advantage := its episode's return minus its group's mean return, in place.
+    ``batch`` holds whole episodes of ``max_steps`` frames in order, ``group`` consecutive
+    episodes per start state."""
+    reward = batch["next", "reward"].reshape(-1, group, max_steps)
+    ret = reward.sum(-1)
+    adv = (ret - ret.mean(-1, keepdim=True)).unsqueeze(-1).expand(reward.shape)
+    batch.set("advantage", adv.reshape(batch["advantage"].shape).to(batch["advantage"].dtype))
+
+
 def standardise_advantage(batch: TensorDictBase, eps: float = 1e-8) -> None:
     """Mean 0, std 1 over the whole batch, in place (``advantage_norm='batch'``)."""
     adv = batch["advantage"]
@@ -71,11 +90,20 @@ class PPO:
                            "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr)}
         self.modules = {"critic": self.critic}
         self.anchor = start_policy_anchor(actor, cfg.ref_kl_coeff)  # before a resume loads weights
+        self.groups: tuple[int, int] | None = None  # (max_steps, group) for ``advantage='group'``
+
+    def use_groups(self, max_steps: int, group: int) -> None:
+        """Batches come as groups of ``group`` episodes of ``max_steps`` frames from one start state."""
+        self.groups = (max_steps, group)
 
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         cfg = self.cfg
         with torch.no_grad():
-            self.advantage(batch)
+            self.advantage(batch)  # GAE: the critic's value targets, and the advantages unless ``group``
+            if cfg.advantage == "group":
+                if self.groups is None:
+                    raise RuntimeError("ppo advantage 'group' needs use_groups(max_steps, group) before updates")
+                group_advantage(batch, *self.groups)
             if cfg.advantage_norm == "batch":
                 standardise_advantage(batch)
         data = batch.reshape(-1)

@@ -284,6 +284,40 @@ def test_standardise_advantage_over_the_whole_batch():
     assert abs(float(td["advantage"].mean())) < 1e-6 and abs(float(td["advantage"].std()) - 1) < 1e-6
 
 
+def test_group_advantage_is_the_return_minus_the_groups_mean():
+    from tensordict import TensorDict
+
+    from moto_rl.agents.ppo import group_advantage
+
+    reward = torch.tensor([1.0, 2.0, 0.0, 0.0, 5.0, 1.0, 3.0, 3.0]).reshape(8, 1)  # 4 episodes of 2 steps
+    td = TensorDict({"advantage": torch.zeros(8, 1), "next": TensorDict({"reward": reward}, [8])}, batch_size=[8])
+    group_advantage(td, max_steps=2, group=2)
+    # returns 3, 0 | 6, 6: group means 1.5 and 6
+    assert td["advantage"].flatten().tolist() == [1.5, 1.5, -1.5, -1.5, 0.0, 0.0, 0.0, 0.0]
+
+
+def test_group_advantages_reach_the_clipped_objective(assets, tmp_path):
+    """--ppo.advantage group: the loss sees, for every frame, its episode's return minus its group's
+    mean (two groups of one episode pair here: each pair's two values are opposite)."""
+    cfg = config(assets, tmp_path / "grp", "ppo", frames=16, self_imitation_top=0.5, self_imitation_group=2,
+                 ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, advantage="group",
+                               advantage_norm="none"))
+    run_ = rl_run(cfg)
+    loss, seen, batches = run_.algo.loss, [], []
+    forward, update = loss.forward, run_.algo.update
+    loss.forward = lambda td: (seen.append((td["advantage"].detach().clone(), td["next", "reward"].clone())),
+                               forward(td))[1]
+    run_.algo.update = lambda batch, frames: (batches.append(batch["next", "reward"].clone()),
+                                              update(batch, frames))[1]
+    report = run_.fit()
+    assert np.isfinite(report["train"][-1]["loss_objective"])
+    ret = batches[0].reshape(2, 8).sum(-1)
+    expected = (ret - ret.mean()).repeat_interleave(8)
+    assert float(expected.abs().max()) > 0  # MotoReward told the two tries apart
+    adv = torch.cat([a for a, _ in seen[:2]]).flatten()  # the first epoch: each frame once, shuffled
+    assert sorted(adv.tolist()) == pytest.approx(sorted(expected.tolist()), abs=1e-5)
+
+
 @pytest.mark.parametrize("mode", ["minibatch", "batch", "none"])
 def test_advantage_norm_decides_what_the_clipped_objective_sees(assets, tmp_path, mode):
     """--ppo.advantage_norm: torchrl standardises each minibatch ('minibatch'), or the update
@@ -671,6 +705,8 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--sac.ref_kl_coeff", "-1"], "sac ref_kl_coeff must be >= 0, got -1"),
     (["--ppo.ref_kl_coeff", "-0.1"], "ppo ref_kl_coeff must be >= 0, got -0.1"),
     (["--ppo.target_kl", "-0.01"], "ppo target_kl must be >= 0, got -0.01"),
+    (["--ppo.advantage", "critic"], "ppo advantage must be one of ('gae', 'group'), got 'critic'"),
+    (["--ppo.advantage", "group"], "ppo advantage 'group' compares the tries of one start state"),
     (["--ppo.advantage_norm", "episode"], "ppo advantage_norm must be one of ('minibatch', 'batch', 'none'), got 'episode'"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
