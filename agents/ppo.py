@@ -22,9 +22,10 @@ ones shrink the steps as the return stops varying.
 ``advantage`` picks the estimator: the critic's GAE (``gae``, the default) or, with start-state
 groups (``--self-imitation-group`` k > 1: k consecutive episodes start from one state), ``group``:
 every step of an episode gets its return minus the mean return of its group, as GRPO (Shao et
-al. 2024) and RLOO do without a critic. MotoReward judges whole episodes better than single steps
-and best between tries from the same state, which is what self-imitation's groups exploit; group
-advantages give PPO's gradient the same comparison. ``advantage_norm`` then scales them as it
+al. 2024) and RLOO do without a critic. MotoReward judges whole episodes better than single steps,
+and self-imitation's groups compare tries from the same state; group advantages give PPO's
+gradient the same comparison. Measured on drawer-open from the two-stage start it did not help
+(0.56 where GAE gave 0.70 and sil alone 0.97, ``benchmarks/RESULTS.md``). ``advantage_norm`` then scales them as it
 scales GAE's (``batch``: groups whose tries all scored alike get small steps, ``minibatch``
 rescales every minibatch). The critic still trains on GAE's value targets; the actor never reads it."""
 from __future__ import annotations
