@@ -24,10 +24,11 @@ groups (``--self-imitation-group`` k > 1: k consecutive episodes start from one 
 every step of an episode gets its return minus the mean return of its group, as GRPO (Shao et
 al. 2024) and RLOO do without a critic. MotoReward judges whole episodes better than single steps,
 and self-imitation's groups compare tries from the same state; group advantages give PPO's
-gradient the same comparison. Measured on drawer-open from the two-stage start it did not help
-(0.56 where GAE gave 0.70 and sil alone 0.97, ``benchmarks/RESULTS.md``). ``advantage_norm`` then scales them as it
-scales GAE's (``batch``: groups whose tries all scored alike get small steps, ``minibatch``
-rescales every minibatch). The critic still trains on GAE's value targets; the actor never reads it."""
+gradient the same comparison. ``advantage_norm`` then scales them as it scales GAE's (``batch``:
+groups whose tries all scored alike get small steps, ``minibatch`` rescales every minibatch).
+The critic still trains on GAE's value targets; the actor never reads it. Measured on
+drawer-open from the two-stage start it did not help (0.56 where GAE gave 0.70 and sil alone
+0.97, ``benchmarks/RESULTS.md``)."""
 from __future__ import annotations
 
 import torch

@@ -305,8 +305,7 @@ def test_group_advantages_reach_the_clipped_objective(assets, tmp_path):
     run_ = rl_run(cfg)
     loss, seen, batches = run_.algo.loss, [], []
     forward, update = loss.forward, run_.algo.update
-    loss.forward = lambda td: (seen.append((td["advantage"].detach().clone(), td["next", "reward"].clone())),
-                               forward(td))[1]
+    loss.forward = lambda td: (seen.append(td["advantage"].detach().clone()), forward(td))[1]
     run_.algo.update = lambda batch, frames: (batches.append(batch["next", "reward"].clone()),
                                               update(batch, frames))[1]
     report = run_.fit()
@@ -314,7 +313,7 @@ def test_group_advantages_reach_the_clipped_objective(assets, tmp_path):
     ret = batches[0].reshape(2, 8).sum(-1)
     expected = (ret - ret.mean()).repeat_interleave(8)
     assert float(expected.abs().max()) > 0  # MotoReward told the two tries apart
-    adv = torch.cat([a for a, _ in seen[:2]]).flatten()  # the first epoch: each frame once, shuffled
+    adv = torch.cat(seen[:2]).flatten()  # the first epoch: each frame once, shuffled
     assert sorted(adv.tolist()) == pytest.approx(sorted(expected.tolist()), abs=1e-5)
 
 
