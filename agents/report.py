@@ -1,7 +1,9 @@
 """What a training run reports: evaluation rows, ``report.json`` and the success plot."""
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -30,15 +32,32 @@ def write_report(cfg: TrainConfig, frames: int, evals: list[dict[str, Any]], tra
     return report
 
 
+def weights_digest(policy_dir: Path) -> str:
+    """SHA-256 over the tensors (name, dtype, shape, bytes) of the policy folder's ``*.safetensors``
+    files: what a cached evaluation of that folder was computed on. The tensors, not the files'
+    bytes: the header's metadata is written in no fixed order, so one model saved twice differs."""
+    import torch
+    from safetensors import safe_open
+
+    h = hashlib.sha256()
+    for f in sorted(Path(policy_dir).glob("*.safetensors")):
+        with safe_open(str(f), framework="pt") as st:
+            for name in sorted(st.keys()):
+                t = st.get_tensor(name)
+                h.update(f"{f.name}/{name}:{t.dtype}:{tuple(t.shape)}".encode())
+                h.update(t.contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache: Path,
                frames: int | None = None) -> float:
     """Success rate of the Moto policy in ``policy_dir`` (deterministic, as the training-time
     evaluations) on ``episodes`` episodes from seed ``FRESH_EVAL_SEED`` on, seeds no evaluation during
-    training sees. Cached in ``cache`` (JSON), recomputed when the folder, the settings or ``frames``
-    (the run's length, which tells a later policy in the same folder apart) change; the folder is
-    compared as an absolute path, so a relative and an absolute name of it share the cache."""
-    key = {"policy": str(Path(policy_dir).resolve()), "episodes": episodes, "max_steps": max_steps,
-           "seed": FRESH_EVAL_SEED, "frames": frames}
+    training sees. Cached in ``cache`` (JSON), recomputed when the folder, its weights, the settings
+    or ``frames`` (the run's length, which tells a later policy in the same folder apart) change; the
+    folder is compared as an absolute path, so a relative and an absolute name of it share the cache."""
+    key = {"policy": str(Path(policy_dir).resolve()), "weights": weights_digest(policy_dir),
+           "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED, "frames": frames}
     if cache.is_file():
         old = json.loads(cache.read_text())
         if {k: old.get(k) for k in key} == key:
@@ -52,13 +71,21 @@ def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache
     return res.success_rate
 
 
+def start_eval_cache(start_policy: Path, episodes: int, max_steps: int, out: Path) -> Path:
+    """Where the start policy's fresh evaluation is cached: in the policy's own folder, so that every
+    run from one start (each seed's OUT, each benchmark folder) evaluates it once; in ``out`` when
+    that folder cannot be written (a policy installed read-only, for instance)."""
+    folder, tag = Path(start_policy), f"{episodes}ep_{max_steps}steps"
+    return folder / f"fresh_eval_{tag}.json" if os.access(folder, os.W_OK) else Path(out) / f"pre_rl_eval_{tag}.json"
+
+
 def add_fresh_eval(cfg: TrainConfig, start_policy: Path, report: dict[str, Any]) -> dict[str, Any]:
     """The start and the final policy on ``cfg.final_episodes`` fresh episodes, added to the report
     (``report["fresh_eval"]``) and to ``OUT/report.json``. Ten evaluation episodes on the same seeds
     every time resolve a success rate to 0.1 and flatter every policy; these decide."""
     n, run_dir = cfg.final_episodes, Path(cfg.out)
     tag = f"{n}ep_{cfg.max_steps}steps"
-    pre = fresh_eval(start_policy, cfg.task, n, cfg.max_steps, run_dir / f"pre_rl_eval_{tag}.json")
+    pre = fresh_eval(start_policy, cfg.task, n, cfg.max_steps, start_eval_cache(start_policy, n, cfg.max_steps, run_dir))
     final = fresh_eval(run_dir / "final", cfg.task, n, cfg.max_steps, run_dir / f"final_eval_{tag}.json",
                        report["frames"])
     report = {**report, "fresh_eval": {"episodes": n, "seed": FRESH_EVAL_SEED, "max_steps": cfg.max_steps,

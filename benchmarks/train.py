@@ -29,7 +29,8 @@ seeds; ``moto_reward_success_at_budget`` is the best of PPO, SAC and sil; ``*_la
 the last five evaluations of each seed, 50 episodes instead of 10); the plot goes to
 ``OUT/success_vs_frames_<frames>.png``. ``--final-episodes N`` also evaluates the start policy
 and every Moto run's final policy (runs that ended at the budget) on N fresh episodes (seeds
-100000 on, apart from the training evaluations'), cached beside each run: 10-episode evaluations
+100000 on, apart from the training evaluations'), cached beside each run's final and, for the
+start, in the start policy's folder (so each seed's ``--out`` shares it): 10-episode evaluations
 cannot tell 0.9 from 1.0. The success of the PPO and SAC runs' own (sampled) rollouts is printed
 per 10k frames, with RESULT lines for the first and last 10k; for runs with self-imitation
 (``--set self_imitation_top=0.25``) also how many rollouts the reward kept and how many of those
@@ -52,7 +53,7 @@ import numpy as np
 
 from moto_rl.agents import TrainConfig
 from moto_rl.agents.config import EXPLORING_ALGOS
-from moto_rl.agents.report import fresh_eval
+from moto_rl.agents.report import fresh_eval, start_eval_cache
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 from moto_rl.config import load_config, parse_overrides, read_preset
@@ -200,7 +201,8 @@ def report_final(args, start_policy: str, reports: dict) -> None:
     torch.set_num_threads(args.threads)
     n, out = args.final_episodes, Path(args.out)
     tag = f"{n}ep_{args.max_steps}steps"
-    pre = fresh_eval(Path(start_policy), args.task, n, args.max_steps, out / f"pre_rl_eval_{tag}.json", None)
+    pre = fresh_eval(Path(start_policy), args.task, n, args.max_steps,
+                     start_eval_cache(Path(start_policy), n, args.max_steps, out), None)
     print(f"start policy on {n} fresh episodes: {pre:.3f}", flush=True)
     print(f"RESULT pre_rl_success_{n}ep {pre:.3f}")
     for algo, reps in reports.items():

@@ -426,7 +426,10 @@ def _check_sil_buffer_benchmark(run_dir, empty_dir, monkeypatch, capsys):
 
 def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path, monkeypatch):
     """--final-episodes: the start and the final policy on fresh seeds (100000 on) go into
-    report.json; a rerun of the finished run reads them from their caches."""
+    report.json; a rerun of the finished run reads them from their caches, and a run from the same
+    start into another OUT (another seed) reads the start's from the cache beside the start."""
+    import shutil
+
     import moto_rl.envs.evaluate as ev
     from moto_rl.agents.report import FRESH_EVAL_SEED
 
@@ -438,22 +441,42 @@ def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path
         return real(policy, task, episodes, seed=seed, **kw)
 
     monkeypatch.setattr(ev, "evaluate_policy", spy)
+    start = tmp_path / "start"  # a copy: the shared assets' policy folder stays free of caches
+    shutil.copytree(assets / "policy", start)
     out = tmp_path / "fresh"
-    report = run(config(assets, out, "ppo", frames=16, final_episodes=2))
+    report = run(config(assets, out, "ppo", frames=16, final_episodes=2, policy=str(start)))
     fresh = report["fresh_eval"]
     assert fresh["episodes"] == 2 and fresh["seed"] == FRESH_EVAL_SEED
     assert 0.0 <= fresh["pre_rl_success"] <= 1.0 and 0.0 <= fresh["final_success"] <= 1.0
     assert json.loads((out / "report.json").read_text())["fresh_eval"] == fresh
     assert seeds.count(FRESH_EVAL_SEED) == 2  # start and final, apart from the training evaluations
-    assert (out / "pre_rl_eval_2ep_8steps.json").is_file() and (out / "final_eval_2ep_8steps.json").is_file()
+    assert (start / "fresh_eval_2ep_8steps.json").is_file() and (out / "final_eval_2ep_8steps.json").is_file()
     seeds.clear()
-    again = run(config(assets, out, "ppo", frames=16, final_episodes=2, resume=True))
+    again = run(config(assets, out, "ppo", frames=16, final_episodes=2, resume=True, policy=str(start)))
     assert again["fresh_eval"] == fresh and FRESH_EVAL_SEED not in seeds
+    other = run(config(assets, tmp_path / "other_seed", "ppo", frames=16, final_episodes=2, seed=4,
+                       policy=str(start)))
+    assert seeds.count(FRESH_EVAL_SEED) == 1  # its final only
+    assert other["fresh_eval"]["pre_rl_success"] == fresh["pre_rl_success"]
+
+
+def test_start_eval_cache_falls_back_to_out_when_the_policy_folder_is_read_only(tmp_path, monkeypatch):
+    import moto_rl.agents.report as report
+
+    policy, out = tmp_path / "policy", tmp_path / "out"
+    policy.mkdir()
+    assert report.start_eval_cache(policy, 100, 125, out) == policy / "fresh_eval_100ep_125steps.json"
+    # a read-only folder (os.access, since root may write whatever the mode bits say)
+    monkeypatch.setattr(report.os, "access", lambda path, mode: Path(path) != policy)
+    assert report.start_eval_cache(policy, 100, 125, out) == out / "pre_rl_eval_100ep_125steps.json"
 
 
 def test_fresh_eval_cache_is_shared_by_relative_and_absolute_names(assets, tmp_path, monkeypatch):
-    """The cache key holds the policy folder as an absolute path: the same folder by another name
-    is not evaluated again, another folder is."""
+    """The cache key holds the policy folder as an absolute path and a digest of its weights: the
+    same folder by another name is not evaluated again; another folder, or new weights in the same
+    folder, are."""
+    import shutil
+
     import moto_rl.envs.evaluate as ev
     from moto_rl.agents.report import fresh_eval
 
@@ -466,6 +489,17 @@ def test_fresh_eval_cache_is_shared_by_relative_and_absolute_names(assets, tmp_p
     assert fresh_eval(Path("policy"), "reach", 1, 8, cache, 16) == first and len(calls) == 1
     fresh_eval(Path("policy"), "reach", 1, 8, cache, 32)  # another run length: evaluated again
     assert len(calls) == 2
+    copy = tmp_path / "copy"
+    shutil.copytree(assets / "policy", copy)
+    fresh_eval(copy, "reach", 1, 8, cache, 16)
+    fresh_eval(copy, "reach", 1, 8, cache, 16)
+    assert len(calls) == 3
+    policy = MotoPolicy.from_pretrained(copy)
+    with torch.no_grad():
+        next(policy.parameters()).add_(1.0)
+    policy.save_pretrained(copy)  # new weights under the same name
+    fresh_eval(copy, "reach", 1, 8, cache, 16)
+    assert len(calls) == 4
 
 
 def test_self_imitation_keeps_the_best_ranked_rollouts_whatever_their_success():
