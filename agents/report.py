@@ -53,10 +53,10 @@ def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache
                frames: int | None = None) -> float:
     """Success rate of the Moto policy in ``policy_dir`` (deterministic, as the training-time
     evaluations) on ``episodes`` episodes from seed ``FRESH_EVAL_SEED`` on, seeds no evaluation during
-    training sees. Cached in ``cache`` (JSON), recomputed when the folder, its weights, the settings
-    or ``frames`` (the run's length, which tells a later policy in the same folder apart) change; the
+    training sees. Cached in ``cache`` (JSON), recomputed when the folder, its weights, the task, the
+    settings or ``frames`` (the run's length, which tells a later policy in the same folder apart) change; the
     folder is compared as an absolute path, so a relative and an absolute name of it share the cache."""
-    key = {"policy": str(Path(policy_dir).resolve()), "weights": weights_digest(policy_dir),
+    key = {"policy": str(Path(policy_dir).resolve()), "weights": weights_digest(policy_dir), "task": task,
            "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED, "frames": frames}
     if cache.is_file():
         old = json.loads(cache.read_text())
@@ -71,11 +71,11 @@ def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache
     return res.success_rate
 
 
-def start_eval_cache(start_policy: Path, episodes: int, max_steps: int, out: Path) -> Path:
-    """Where the start policy's fresh evaluation is cached: in the policy's own folder, so that every
-    run from one start (each seed's OUT, each benchmark folder) evaluates it once; in ``out`` when
-    that folder cannot be written (a policy installed read-only, for instance)."""
-    folder, tag = Path(start_policy), f"{episodes}ep_{max_steps}steps"
+def start_eval_cache(start_policy: Path, task: str, episodes: int, max_steps: int, out: Path) -> Path:
+    """Where the start policy's fresh evaluation on ``task`` is cached: in the policy's own folder, so
+    that every run from one start (each seed's OUT, each benchmark folder) evaluates it once; in
+    ``out`` when that folder cannot be written (a policy installed read-only, for instance)."""
+    folder, tag = Path(start_policy), f"{task}_{episodes}ep_{max_steps}steps"
     return folder / f"fresh_eval_{tag}.json" if os.access(folder, os.W_OK) else Path(out) / f"pre_rl_eval_{tag}.json"
 
 
@@ -85,7 +85,8 @@ def add_fresh_eval(cfg: TrainConfig, start_policy: Path, report: dict[str, Any])
     every time resolve a success rate to 0.1 and flatter every policy; these decide."""
     n, run_dir = cfg.final_episodes, Path(cfg.out)
     tag = f"{n}ep_{cfg.max_steps}steps"
-    pre = fresh_eval(start_policy, cfg.task, n, cfg.max_steps, start_eval_cache(start_policy, n, cfg.max_steps, run_dir))
+    pre = fresh_eval(start_policy, cfg.task, n, cfg.max_steps,
+                     start_eval_cache(start_policy, cfg.task, n, cfg.max_steps, run_dir))
     final = fresh_eval(run_dir / "final", cfg.task, n, cfg.max_steps, run_dir / f"final_eval_{tag}.json",
                        report["frames"])
     report = {**report, "fresh_eval": {"episodes": n, "seed": FRESH_EVAL_SEED, "max_steps": cfg.max_steps,

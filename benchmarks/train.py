@@ -202,7 +202,7 @@ def report_final(args, start_policy: str, reports: dict) -> None:
     n, out = args.final_episodes, Path(args.out)
     tag = f"{n}ep_{args.max_steps}steps"
     pre = fresh_eval(Path(start_policy), args.task, n, args.max_steps,
-                     start_eval_cache(Path(start_policy), n, args.max_steps, out), None)
+                     start_eval_cache(Path(start_policy), args.task, n, args.max_steps, out), None)
     print(f"start policy on {n} fresh episodes: {pre:.3f}", flush=True)
     print(f"RESULT pre_rl_success_{n}ep {pre:.3f}")
     for algo, reps in reports.items():

@@ -450,7 +450,7 @@ def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path
     assert 0.0 <= fresh["pre_rl_success"] <= 1.0 and 0.0 <= fresh["final_success"] <= 1.0
     assert json.loads((out / "report.json").read_text())["fresh_eval"] == fresh
     assert seeds.count(FRESH_EVAL_SEED) == 2  # start and final, apart from the training evaluations
-    assert (start / "fresh_eval_2ep_8steps.json").is_file() and (out / "final_eval_2ep_8steps.json").is_file()
+    assert (start / "fresh_eval_reach_2ep_8steps.json").is_file() and (out / "final_eval_2ep_8steps.json").is_file()
     seeds.clear()
     again = run(config(assets, out, "ppo", frames=16, final_episodes=2, resume=True, policy=str(start)))
     assert again["fresh_eval"] == fresh and FRESH_EVAL_SEED not in seeds
@@ -465,16 +465,18 @@ def test_start_eval_cache_falls_back_to_out_when_the_policy_folder_is_read_only(
 
     policy, out = tmp_path / "policy", tmp_path / "out"
     policy.mkdir()
-    assert report.start_eval_cache(policy, 100, 125, out) == policy / "fresh_eval_100ep_125steps.json"
+    assert report.start_eval_cache(policy, "drawer-open", 100, 125, out) == \
+        policy / "fresh_eval_drawer-open_100ep_125steps.json"
     # a read-only folder (os.access, since root may write whatever the mode bits say)
     monkeypatch.setattr(report.os, "access", lambda path, mode: Path(path) != policy)
-    assert report.start_eval_cache(policy, 100, 125, out) == out / "pre_rl_eval_100ep_125steps.json"
+    assert report.start_eval_cache(policy, "drawer-open", 100, 125, out) == \
+        out / "pre_rl_eval_drawer-open_100ep_125steps.json"
 
 
 def test_fresh_eval_cache_is_shared_by_relative_and_absolute_names(assets, tmp_path, monkeypatch):
-    """The cache key holds the policy folder as an absolute path and a digest of its weights: the
-    same folder by another name is not evaluated again; another folder, or new weights in the same
-    folder, are."""
+    """The cache key holds the policy folder as an absolute path, a digest of its weights and the
+    task: the same folder by another name is not evaluated again; another folder, new weights in
+    the same folder or another task are."""
     import shutil
 
     import moto_rl.envs.evaluate as ev
@@ -500,6 +502,8 @@ def test_fresh_eval_cache_is_shared_by_relative_and_absolute_names(assets, tmp_p
     policy.save_pretrained(copy)  # new weights under the same name
     fresh_eval(copy, "reach", 1, 8, cache, 16)
     assert len(calls) == 4
+    fresh_eval(copy, "button-press", 1, 8, cache, 16)  # another task
+    assert len(calls) == 5
 
 
 def test_self_imitation_keeps_the_best_ranked_rollouts_whatever_their_success():
