@@ -54,21 +54,30 @@ def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache
     """Success rate of the Moto policy in ``policy_dir`` (deterministic, as the training-time
     evaluations) on ``episodes`` episodes from seed ``FRESH_EVAL_SEED`` on, seeds no evaluation during
     training sees. Cached in ``cache`` (JSON), recomputed when the folder, its weights, the task, the
-    settings or ``frames`` (the run's length, which tells a later policy in the same folder apart) change; the
-    folder is compared as an absolute path, so a relative and an absolute name of it share the cache."""
+    settings or ``frames`` (the run's length, which tells a later policy in the same folder apart)
+    change; the folder is compared as an absolute path, so a relative and an absolute name of it
+    share the cache."""
+    return fresh_eval_record(policy_dir, task, episodes, max_steps, cache, frames)["success_rate"]
+
+
+def fresh_eval_record(policy_dir: Path, task: str, episodes: int, max_steps: int, cache: Path,
+                      frames: int | None = None) -> dict[str, Any]:
+    """:func:`fresh_eval`'s cached record: its key, ``success_rate`` and ``successes`` (one per
+    episode, in seed order). A cache written before ``successes`` were recorded is evaluated again."""
     key = {"policy": str(Path(policy_dir).resolve()), "weights": weights_digest(policy_dir), "task": task,
            "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED, "frames": frames}
     if cache.is_file():
         old = json.loads(cache.read_text())
-        if {k: old.get(k) for k in key} == key:
-            return old["success_rate"]
+        if {k: old.get(k) for k in key} == key and "successes" in old:
+            return old
     from moto_rl.envs.evaluate import evaluate_policy
     from moto_rl.policy import MotoPolicy
 
     res = evaluate_policy(MotoPolicy.from_pretrained(policy_dir).eval(), task, episodes, seed=FRESH_EVAL_SEED,
                           max_steps=max_steps, execute_steps=1, mode="readout")
-    atomic_write_text(cache, json.dumps({**key, "success_rate": res.success_rate}))
-    return res.success_rate
+    record = {**key, "success_rate": res.success_rate, "successes": [bool(s) for s in res.successes]}
+    atomic_write_text(cache, json.dumps(record))
+    return record
 
 
 def start_eval_cache(start_policy: Path, task: str, episodes: int, max_steps: int, out: Path) -> Path:

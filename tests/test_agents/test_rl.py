@@ -506,6 +506,33 @@ def test_fresh_eval_cache_is_shared_by_relative_and_absolute_names(assets, tmp_p
     assert len(calls) == 5
 
 
+def test_success_by_start_bins_cached_per_episode_successes(assets, tmp_path, monkeypatch, capsys):
+    """benchmarks/success_by_start.py: one success per fresh episode, binned by the object's x at
+    reset; a policy evaluated once is read from its cache the next time; dm_control is refused."""
+    import runpy
+    import shutil
+
+    import moto_rl.envs.evaluate as ev
+
+    calls = []
+    real = ev.evaluate_policy
+    monkeypatch.setattr(ev, "evaluate_policy", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    policy = tmp_path / "start"
+    shutil.copytree(assets / "policy", policy)
+    main = runpy.run_path(str(Path(__file__).parents[2] / "benchmarks" / "success_by_start.py"))["main"]
+    argv = [str(policy), "--task", "reach", "--episodes", "4", "--max-steps", "8", "--bins", "2"]
+    main(argv)
+    lines = [ln.split() for ln in capsys.readouterr().out.splitlines() if ln.startswith("RESULT")]
+    assert [ln[1] for ln in lines] == ["success_by_start_0_bin0", "success_by_start_0_bin1", "success_by_start_0"]
+    cache = json.loads((policy / "fresh_eval_reach_4ep_8steps.json").read_text())
+    assert len(cache["successes"]) == 4 and float(lines[-1][2]) == pytest.approx(np.mean(cache["successes"]))
+    main(argv)
+    assert len(calls) == 1
+    with pytest.raises(SystemExit):
+        main([str(policy), "--task", "cheetah-run"])
+    assert "is a dmc task" in capsys.readouterr().err
+
+
 def test_self_imitation_keeps_the_best_ranked_rollouts_whatever_their_success():
     """Episodes are ranked by their reward return alone (success is only reported), stored like the
     demos (a frame every frame_step env steps, the executed, clipped actions) and join the clips."""
