@@ -64,12 +64,9 @@ def fresh_eval_record(policy_dir: Path, task: str, episodes: int, max_steps: int
                       frames: int | None = None) -> dict[str, Any]:
     """:func:`fresh_eval`'s cached record: its key, ``success_rate`` and ``successes`` (one per
     episode, in seed order). A cache written before ``successes`` were recorded is evaluated again."""
-    key = {"policy": str(Path(policy_dir).resolve()), "weights": weights_digest(policy_dir), "task": task,
-           "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED, "frames": frames}
-    if cache.is_file():
-        old = json.loads(cache.read_text())
-        if {k: old.get(k) for k in key} == key and "successes" in old:
-            return old
+    key = fresh_eval_key(policy_dir, task, episodes, max_steps, frames)
+    if (old := cached_fresh_eval(cache, key)) is not None:
+        return old
     from moto_rl.envs.evaluate import evaluate_policy
     from moto_rl.policy import MotoPolicy
 
@@ -78,6 +75,21 @@ def fresh_eval_record(policy_dir: Path, task: str, episodes: int, max_steps: int
     record = {**key, "success_rate": res.success_rate, "successes": [bool(s) for s in res.successes]}
     atomic_write_text(cache, json.dumps(record))
     return record
+
+
+def fresh_eval_key(policy_dir: Path, task: str, episodes: int, max_steps: int,
+                   frames: int | None = None) -> dict[str, Any]:
+    return {"policy": str(Path(policy_dir).resolve()), "weights": weights_digest(policy_dir), "task": task,
+            "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED, "frames": frames}
+
+
+def cached_fresh_eval(cache: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    """The record in ``cache`` if it was computed under ``key`` (:func:`fresh_eval_key`) and holds
+    per-episode ``successes``; None otherwise (nothing is evaluated)."""
+    if not cache.is_file():
+        return None
+    old = json.loads(cache.read_text())
+    return old if {k: old.get(k) for k in key} == key and "successes" in old else None
 
 
 def start_eval_cache(start_policy: Path, task: str, episodes: int, max_steps: int, out: Path) -> Path:

@@ -8,12 +8,12 @@ with the episodes sorted by x. All policies run the same episodes, so bins compa
 policy's gain in a bin against another's loss in the next says that fine-tuning moved where the
 policy succeeds, not only how often.
 
-The per-episode successes come from the caches ``moto_rl.agents.report.fresh_eval`` keeps: a run's
-final (``RUN/final`` beside ``RUN/report.json``) shares ``RUN/final_eval_<n>ep_<steps>steps.json``
-with ``benchmarks/train.py --final-episodes``; any other folder (a start policy) uses the cache in
-its own folder, ``fresh_eval_<task>_<n>ep_<steps>steps.json``, which the start's evaluation in
-``benchmarks/train.py`` and ``moto-rl train --final-episodes`` share. A policy already evaluated
-there is not run again.
+The per-episode successes come from the caches ``moto_rl.agents.report.fresh_eval`` keeps: the
+start cache in the policy's own folder, ``fresh_eval_<task>_<n>ep_<steps>steps.json`` (written by
+the start's evaluation in ``benchmarks/train.py`` and ``moto-rl train --final-episodes``), and for a
+run's final (``RUN/final`` beside ``RUN/report.json``) ``RUN/final_eval_<n>ep_<steps>steps.json``,
+which ``benchmarks/train.py --final-episodes`` shares and where a missing one is written. A policy
+already evaluated in either is not run again.
 
     python benchmarks/success_by_start.py START/final RUN0/final RUN1/final --task drawer-open \\
         --episodes 100 --max-steps 125
@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from moto_rl.agents.report import FRESH_EVAL_SEED, fresh_eval_record, start_eval_cache
+from moto_rl.agents.report import (FRESH_EVAL_SEED, cached_fresh_eval, fresh_eval_key, fresh_eval_record,
+                                   start_eval_cache)
 from moto_rl.envs import get_task, make
 
 OBJECT_X = 4  # Meta-World's state: hand xyz (0-2), gripper (3), first object xyz (4-6), ...
@@ -49,12 +50,17 @@ def start_positions(task: str, episodes: int) -> np.ndarray:
 
 
 def cached_successes(policy: Path, task: str, episodes: int, max_steps: int) -> np.ndarray:
+    """From the first valid cache of: the start cache in the policy's folder; for a run's final, the
+    run's final cache (where a missing evaluation goes, so ``benchmarks/train.py`` reads it too)."""
+    caches = [(start_eval_cache(policy, task, episodes, max_steps, policy.parent), None)]
     report = policy.parent / "report.json"
-    if policy.name == "final" and report.is_file():  # a run's final: benchmarks/train.py's cache
+    if policy.name == "final" and report.is_file():  # a run's final (perhaps also another run's start)
         frames = int(json.loads(report.read_text())["frames"])
-        cache = policy.parent / f"final_eval_{episodes}ep_{max_steps}steps.json"
-    else:
-        frames, cache = None, start_eval_cache(policy, task, episodes, max_steps, policy.parent)
+        caches.append((policy.parent / f"final_eval_{episodes}ep_{max_steps}steps.json", frames))
+    for cache, frames in caches:
+        if (old := cached_fresh_eval(cache, fresh_eval_key(policy, task, episodes, max_steps, frames))):
+            return np.array(old["successes"], bool)
+    cache, frames = caches[-1]
     return np.array(fresh_eval_record(policy, task, episodes, max_steps, cache, frames)["successes"], bool)
 
 

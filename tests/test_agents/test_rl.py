@@ -508,7 +508,8 @@ def test_fresh_eval_cache_is_shared_by_relative_and_absolute_names(assets, tmp_p
 
 def test_success_by_start_bins_cached_per_episode_successes(assets, tmp_path, monkeypatch, capsys):
     """benchmarks/success_by_start.py: one success per fresh episode, binned by the object's x at
-    reset; a policy evaluated once is read from its cache the next time; dm_control is refused."""
+    reset, read from the start cache beside the policy or, for a run's final, the run's final cache;
+    a policy evaluated once is not evaluated again; dm_control is refused."""
     import runpy
     import shutil
 
@@ -517,17 +518,23 @@ def test_success_by_start_bins_cached_per_episode_successes(assets, tmp_path, mo
     calls = []
     real = ev.evaluate_policy
     monkeypatch.setattr(ev, "evaluate_policy", lambda *a, **kw: calls.append(1) or real(*a, **kw))
-    policy = tmp_path / "start"
+    policy = tmp_path / "run" / "final"
     shutil.copytree(assets / "policy", policy)
     main = runpy.run_path(str(Path(__file__).parents[2] / "benchmarks" / "success_by_start.py"))["main"]
     argv = [str(policy), "--task", "reach", "--episodes", "4", "--max-steps", "8", "--bins", "2"]
-    main(argv)
+    main(argv)  # no report.json beside it yet: a start policy, cached in its folder
     lines = [ln.split() for ln in capsys.readouterr().out.splitlines() if ln.startswith("RESULT")]
     assert [ln[1] for ln in lines] == ["success_by_start_0_bin0", "success_by_start_0_bin1", "success_by_start_0"]
-    cache = json.loads((policy / "fresh_eval_reach_4ep_8steps.json").read_text())
+    start_cache = policy / "fresh_eval_reach_4ep_8steps.json"
+    cache = json.loads(start_cache.read_text())
     assert len(cache["successes"]) == 4 and float(lines[-1][2]) == pytest.approx(np.mean(cache["successes"]))
+    (policy.parent / "report.json").write_text(json.dumps({"frames": 16}))  # now also a run's final
     main(argv)
-    assert len(calls) == 1
+    assert len(calls) == 1  # the start cache still serves
+    start_cache.unlink()
+    main(argv)
+    main(argv)
+    assert len(calls) == 2 and (policy.parent / "final_eval_4ep_8steps.json").is_file()
     with pytest.raises(SystemExit):
         main([str(policy), "--task", "cheetah-run"])
     assert "is a dmc task" in capsys.readouterr().err
