@@ -431,7 +431,7 @@ def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path
     import shutil
 
     import moto_rl.envs.evaluate as ev
-    from moto_rl.agents.report import FRESH_EVAL_SEED
+    from moto_rl.agents.report import FRESH_EVAL_SEED, add_fresh_eval
 
     seeds = []
     real = ev.evaluate_policy
@@ -454,10 +454,12 @@ def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path
     seeds.clear()
     again = run(config(assets, out, "ppo", frames=16, final_episodes=2, resume=True, policy=str(start)))
     assert again["fresh_eval"] == fresh and FRESH_EVAL_SEED not in seeds
-    other = run(config(assets, tmp_path / "other_seed", "ppo", frames=16, final_episodes=2, seed=4,
-                       policy=str(start)))
+    other = tmp_path / "other_seed"  # another run from the same start (its final: a copy of this one's)
+    shutil.copytree(out / "final", other / "final")
+    cfg = config(assets, other, "ppo", frames=16, final_episodes=2, policy=str(start))
+    again = add_fresh_eval(cfg, start, {k: v for k, v in report.items() if k != "fresh_eval"})
     assert seeds.count(FRESH_EVAL_SEED) == 1  # its final only
-    assert other["fresh_eval"]["pre_rl_success"] == fresh["pre_rl_success"]
+    assert again["fresh_eval"] == fresh
 
 
 def test_start_eval_cache_falls_back_to_out_when_the_policy_folder_is_read_only(tmp_path, monkeypatch):
