@@ -100,15 +100,20 @@ def start_eval_cache(start_policy: Path, task: str, episodes: int, max_steps: in
     return folder / f"fresh_eval_{tag}.json" if os.access(folder, os.W_OK) else Path(out) / f"pre_rl_eval_{tag}.json"
 
 
+def final_eval_cache(run_dir: Path, episodes: int, max_steps: int) -> Path:
+    """Where a run's final policy (``run_dir/final``) caches its fresh evaluation, shared by
+    ``moto-rl train --final-episodes``, ``benchmarks/train.py`` and the benchmarks that read it."""
+    return Path(run_dir) / f"final_eval_{episodes}ep_{max_steps}steps.json"
+
+
 def add_fresh_eval(cfg: TrainConfig, start_policy: Path, report: dict[str, Any]) -> dict[str, Any]:
     """The start and the final policy on ``cfg.final_episodes`` fresh episodes, added to the report
     (``report["fresh_eval"]``) and to ``OUT/report.json``. Ten evaluation episodes on the same seeds
     every time resolve a success rate to 0.1 and flatter every policy; these decide."""
     n, run_dir = cfg.final_episodes, Path(cfg.out)
-    tag = f"{n}ep_{cfg.max_steps}steps"
     pre = fresh_eval(start_policy, cfg.task, n, cfg.max_steps,
                      start_eval_cache(start_policy, cfg.task, n, cfg.max_steps, run_dir))
-    final = fresh_eval(run_dir / "final", cfg.task, n, cfg.max_steps, run_dir / f"final_eval_{tag}.json",
+    final = fresh_eval(run_dir / "final", cfg.task, n, cfg.max_steps, final_eval_cache(run_dir, n, cfg.max_steps),
                        report["frames"])
     report = {**report, "fresh_eval": {"episodes": n, "seed": FRESH_EVAL_SEED, "max_steps": cfg.max_steps,
                                        "pre_rl_success": pre, "final_success": final}}

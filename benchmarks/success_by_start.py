@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from moto_rl.agents.report import (FRESH_EVAL_SEED, cached_fresh_eval, fresh_eval_key, fresh_eval_record,
-                                   start_eval_cache)
+from moto_rl.agents.report import (FRESH_EVAL_SEED, cached_fresh_eval, final_eval_cache, fresh_eval_key,
+                                   fresh_eval_record, start_eval_cache)
 from moto_rl.envs import get_task, make
 
 OBJECT_X = 4  # Meta-World's state: hand xyz (0-2), gripper (3), first object xyz (4-6), ...
@@ -56,9 +56,10 @@ def cached_successes(policy: Path, task: str, episodes: int, max_steps: int) -> 
     report = policy.parent / "report.json"
     if policy.name == "final" and report.is_file():  # a run's final (perhaps also another run's start)
         frames = int(json.loads(report.read_text())["frames"])
-        caches.append((policy.parent / f"final_eval_{episodes}ep_{max_steps}steps.json", frames))
+        caches.append((final_eval_cache(policy.parent, episodes, max_steps), frames))
+    key = fresh_eval_key(policy, task, episodes, max_steps)  # hashes the weights once; frames varies below
     for cache, frames in caches:
-        if (old := cached_fresh_eval(cache, fresh_eval_key(policy, task, episodes, max_steps, frames))):
+        if (old := cached_fresh_eval(cache, {**key, "frames": frames})):
             return np.array(old["successes"], bool)
     cache, frames = caches[-1]
     return np.array(fresh_eval_record(policy, task, episodes, max_steps, cache, frames)["successes"], bool)

@@ -53,7 +53,7 @@ import numpy as np
 
 from moto_rl.agents import TrainConfig
 from moto_rl.agents.config import EXPLORING_ALGOS
-from moto_rl.agents.report import fresh_eval, start_eval_cache
+from moto_rl.agents.report import final_eval_cache, fresh_eval, start_eval_cache
 from moto_rl.agents.train import prepare_policy
 from moto_rl.agents.train import run as train
 from moto_rl.config import load_config, parse_overrides, read_preset
@@ -200,7 +200,6 @@ def report_final(args, start_policy: str, reports: dict) -> None:
 
     torch.set_num_threads(args.threads)
     n, out = args.final_episodes, Path(args.out)
-    tag = f"{n}ep_{args.max_steps}steps"
     pre = fresh_eval(Path(start_policy), args.task, n, args.max_steps,
                      start_eval_cache(Path(start_policy), args.task, n, args.max_steps, out), None)
     print(f"start policy on {n} fresh episodes: {pre:.3f}", flush=True)
@@ -217,7 +216,7 @@ def report_final(args, start_policy: str, reports: dict) -> None:
                       f"{args.frames} (left out of the {n}-episode evaluation)")
                 continue
             rates.append(fresh_eval(run_dir / "final", args.task, n, args.max_steps,
-                                    run_dir / f"final_eval_{tag}.json", rep["frames"]))
+                                    final_eval_cache(run_dir, n, args.max_steps), rep["frames"]))
             print(f"{algo} seed {seed}: final policy on {n} fresh episodes: {rates[-1]:.3f}", flush=True)
         if rates:
             print(f"RESULT {NAMES[algo]}_final_success_{n}ep {np.mean(rates):.3f}")

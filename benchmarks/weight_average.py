@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from moto_rl.agents.report import fresh_eval
+from moto_rl.agents.report import final_eval_cache, fresh_eval
 from moto_rl.training.checkpoint import average_model_checkpoints, list_checkpoints
 
 
@@ -66,7 +66,7 @@ def main() -> None:
             frames = [int(c.name) for c in chosen]
             if k == 1 and final_frames(run) == frames[-1]:
                 # the run's final is its newest checkpoint's model: share the final's cache (benchmarks/train.py's)
-                folder, cache, key = run / "final", run / f"final_eval_{args.episodes}ep_{steps}steps.json", frames[-1]
+                folder, cache, key = run / "final", final_eval_cache(run, args.episodes, steps), frames[-1]
             else:
                 folder = chosen[0] / "model" if k == 1 else average_model_checkpoints(chosen, run / f"average_last{k}")
                 cache = run / f"average_last{k}_eval_{args.episodes}ep_{steps}steps.json"
