@@ -82,13 +82,14 @@ ANCHORED = PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, ref_kl_coe
 ANCHORED_SAC = SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames=16, batch_size=8, ref_kl_coeff=0.5)
 
 
-@pytest.mark.parametrize("algo,extra", [("ppo", {}), ("sac", {}),
-                                        ("ppo", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
-                                        ("sil", {"self_imitation_top": 0.5, "self_imitation_keep": 3}),
-                                        ("sil", {"self_imitation_top": 0.5, "self_imitation_keep": 3,
-                                                 "self_imitation_group": 2}),  # the groups' seeds resume too
-                                        ("ppo", {"ppo": ANCHORED}),  # the reference stays the start policy
-                                        ("sac", {"sac": ANCHORED_SAC})])
+SELF_IMITATION = {"self_imitation_top": 0.5, "self_imitation_keep": 3}
+
+
+# Three runs cover every resumable piece: PPO with the start-policy anchor and the kept self-imitation
+# rollouts, SAC with the anchor and its replay buffer, grouped sil with the groups' seeds.
+@pytest.mark.parametrize("algo,extra", [("ppo", {"ppo": ANCHORED, **SELF_IMITATION}),
+                                        ("sac", {"sac": ANCHORED_SAC}),
+                                        ("sil", {**SELF_IMITATION, "self_imitation_group": 2})])
 def test_kill_and_resume_matches_an_unbroken_run(assets, tmp_path, algo, extra, monkeypatch):
     def cfg(*a, **kw):  # every run of this test carries the extra settings
         return config(*a, **{**extra, **kw})
