@@ -69,12 +69,20 @@ def test_one_update_has_every_loss_term_and_moves_the_policy(assets, tmp_path, a
     assert (tmp_path / algo / "success.png").is_file()
 
 
+@pytest.fixture(scope="module")
+def plain_runs(assets, tmp_path_factory):
+    """One finished run per algorithm with the test config's defaults, for the tests that only read
+    one: {algo: (report, run folder)}. Nothing may write into these folders."""
+    root = tmp_path_factory.mktemp("plain")
+    return {algo: (run(config(assets, root / algo, algo)), root / algo) for algo in ("ppo", "sac")}
+
+
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
-def test_same_seed_same_result(assets, tmp_path, algo):
-    a = run(config(assets, tmp_path / "a", algo))
+def test_same_seed_same_result(assets, tmp_path, algo, plain_runs):
+    a, dir_a = plain_runs[algo]
     b = run(config(assets, tmp_path / "b", algo))
     assert a["train"] == b["train"]
-    pa, pb = params(tmp_path / "a"), params(tmp_path / "b")
+    pa, pb = params(dir_a), params(tmp_path / "b")
     assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 
@@ -254,7 +262,7 @@ def test_reward_span_last_pays_the_last_window_only(assets, tmp_path):
 
 
 @pytest.mark.parametrize("algo,anchored", [("ppo", {"ppo": ANCHORED}), ("sac", {"sac": ANCHORED_SAC})])
-def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path, algo, anchored):
+def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path, algo, anchored, plain_runs):
     """--ppo.ref_kl_coeff / --sac.ref_kl_coeff: every update pays KL(policy || start policy) on its
     frames (PPO's batch, SAC's replay sample); the reference is a frozen copy of the start, so it
     is 0 until the policy moves and the reference's weights never change."""
@@ -269,7 +277,7 @@ def test_reference_kl_anchors_to_the_frozen_start_policy(assets, tmp_path, algo,
     assert all(torch.equal(before[k], v) for k, v in reference.state_dict().items())
     start = MotoPolicy.from_pretrained(assets / "policy").state_dict()
     assert all(torch.equal(start[k], v) for k, v in reference.policy.state_dict().items() if k in start)
-    plain = run(config(assets, tmp_path / "plain", algo))
+    plain, _ = plain_runs[algo]
     assert "loss_ref_kl" not in plain["train"][-1]
 
 
@@ -1042,7 +1050,7 @@ def test_resume_compares_the_prior_by_content_not_name(assets, tmp_path):
     assert "prior_sha256" not in json.loads((tmp_path / "sb3" / "run_config.json").read_text())
 
 
-def test_sac_critic_benchmark_reads_a_checkpoint(assets, tmp_path, capsys, monkeypatch):
+def test_sac_critic_benchmark_reads_a_checkpoint(plain_runs, capsys, monkeypatch):
     """benchmarks/sac_critic.py loads a SAC checkpoint's twin Q nets and replay and reports their
     action-gradient; a PPO checkpoint is refused by name."""
     import runpy
@@ -1050,8 +1058,7 @@ def test_sac_critic_benchmark_reads_a_checkpoint(assets, tmp_path, capsys, monke
     from pathlib import Path
 
     script = str(Path(__file__).parents[2] / "benchmarks" / "sac_critic.py")
-    run(config(assets, tmp_path / "sac", "sac"))
-    ckpt = sorted((tmp_path / "sac" / "checkpoints").iterdir())[-1]
+    ckpt = sorted((plain_runs["sac"][1] / "checkpoints").iterdir())[-1]
     monkeypatch.setattr(sys, "argv", ["sac_critic.py", "--checkpoint", str(ckpt), "--window", "8"])
     runpy.run_path(script, run_name="__main__")
     out = capsys.readouterr().out
@@ -1059,8 +1066,7 @@ def test_sac_critic_benchmark_reads_a_checkpoint(assets, tmp_path, capsys, monke
     assert set(results) == {"q_grad_consistency", "q_grad_mean_abs"}
     assert 0 <= float(results["q_grad_consistency"]) <= 1 and np.isfinite(float(results["q_grad_mean_abs"]))
     assert "Q1 on the last 8 frames" in out and "frames 24-32" in out
-    run(config(assets, tmp_path / "ppo", "ppo"))
-    ppo_ckpt = sorted((tmp_path / "ppo" / "checkpoints").iterdir())[-1]
+    ppo_ckpt = sorted((plain_runs["ppo"][1] / "checkpoints").iterdir())[-1]
     monkeypatch.setattr(sys, "argv", ["sac_critic.py", "--checkpoint", str(ppo_ckpt)])
     with pytest.raises(SystemExit, match="not a SAC checkpoint"):
         runpy.run_path(script, run_name="__main__")
