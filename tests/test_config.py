@@ -137,7 +137,7 @@ def test_the_two_stage_train_presets_change_only_their_own_keys():
     base = dataclasses.asdict(load_config(TrainConfig, "train"))
     for name, algo, own in (("train/bc", "bc", {"algo", "bc_schedule"}),
                             ("train/sil", "sil", {"algo", "bc_schedule", "self_imitation_top", "self_imitation_group",
-                                                  "self_imitation_start", "self_imitation_demo_share"})):
+                                                  "self_imitation_start", "self_imitation_demo_share", "self_imitation_keep"})):
         cfg = load_config(TrainConfig, name)
         got = dataclasses.asdict(cfg)
         assert cfg.algo == algo and {k for k in base if base[k] != got[k]} == own
