@@ -463,12 +463,12 @@ def test_final_episodes_evaluate_start_and_final_on_fresh_seeds(assets, tmp_path
     seeds.clear()
     again = run(config(assets, out, "ppo", frames=16, final_episodes=2, resume=True, policy=str(start)))
     assert again["fresh_eval"] == fresh and FRESH_EVAL_SEED not in seeds
-    other = tmp_path / "other_seed"  # another run from the same start (its final: a copy of this one's)
+    other = tmp_path / "other_run"  # another run from the same start (its final: a copy of this one's)
     shutil.copytree(out / "final", other / "final")
     cfg = config(assets, other, "ppo", frames=16, final_episodes=2, policy=str(start))
-    again = add_fresh_eval(cfg, start, {k: v for k, v in report.items() if k != "fresh_eval"})
+    copied = add_fresh_eval(cfg, start, {k: v for k, v in report.items() if k != "fresh_eval"})
     assert seeds.count(FRESH_EVAL_SEED) == 1  # its final only
-    assert again["fresh_eval"] == fresh
+    assert copied["fresh_eval"] == fresh
 
 
 def test_start_eval_cache_falls_back_to_out_when_the_policy_folder_is_read_only(tmp_path, monkeypatch):
