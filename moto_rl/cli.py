@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from typing import Callable
 
@@ -74,7 +75,13 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(cfg_cls, args, default_preset=cmd)
     except ValueError as exc:
         parser.error(str(exc))
-    run(cfg)
+    try:
+        run(cfg)
+    except (ValueError, FileNotFoundError) as exc:  # bad input found once the run looks at it
+        if os.environ.get("MOTO_RL_TRACEBACK", "") not in ("", "0"):
+            raise
+        print(f"moto-rl {cmd}: error: {exc}\n(set MOTO_RL_TRACEBACK=1 to see where it was raised)", file=sys.stderr)
+        return 2
     return 0
 
 
