@@ -34,7 +34,8 @@ start, in the start policy's folder (so each seed's ``--out`` shares it): 10-epi
 cannot tell 0.9 from 1.0. The success of the PPO and SAC runs' own (sampled) rollouts is printed
 per 10k frames, with RESULT lines for the first and last 10k; for runs with self-imitation
 (``--set self_imitation_top=0.25``) also how many rollouts the reward kept and how many of those
-really succeeded (``*_self_imitation_kept_success``).
+really succeeded (``*_self_imitation_kept_success``); and the mean episode return of each run's own
+reward over its first and last 5 batches (``*_return_first5_batches``, ``*_return_last5_batches``).
 
     python benchmarks/train.py [--frames 50000] [--seeds 0,1] [--algos ppo,sac,sb3-sac] [--config train/sil]
         [--eval-every 5000] [--eval-episodes 10] [--threads 1] [--max-steps 200]
@@ -163,12 +164,14 @@ def main() -> None:
         report_final(args, policy or str(out / "policy" / "final"), reports)
 
 
-def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
+def report_sampled(reports: dict, frames: int, block: int = 10_000, batches: int = 5) -> None:
     """The success rate of the RL runs' own rollouts (sampled actions, the episodes the reward
     scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
-    first and the last block. The evaluations above measure the deterministic policy instead."""
+    first and the last block. The evaluations above measure the deterministic policy instead. Also
+    the mean episode return (of the run's own reward, as the run normalised it) over the first and
+    the last ``batches`` batches: whether the run climbed its reward."""
     for algo in [a for a, (train_algo, _) in RUNS.items() if train_algo in MOTO_RL]:
-        firsts, lasts, kept_rates = [], [], []
+        firsts, lasts, kept_rates, ret_first, ret_last = [], [], [], [], []
         for rep in reports.get(algo, []):
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
             if not rows:
@@ -181,6 +184,12 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
             lasts.append(means[-1])
             print(f"{algo} seed {rep['seed']}: sampled-rollout success per {block // 1000}k frames: "
                   + " ".join(f"{m:.2f}" for m in means))
+            returns = [r["episode_return"] for r in rows if "episode_return" in r]
+            if len(returns) >= 2 * batches:
+                ret_first.append(float(np.mean(returns[:batches])))
+                ret_last.append(float(np.mean(returns[-batches:])))
+                print(f"{algo} seed {rep['seed']}: episode return, first {batches} batches {ret_first[-1]:.2f}, "
+                      f"last {batches} {ret_last[-1]:.2f}")
             kept = [(r["sil_kept_success"] * r["sil_kept_batch"], r["sil_kept_batch"]) for r in rows
                     if r.get("sil_kept_batch")]
             if kept:  # a self-imitation run: how often the episodes the reward kept really succeeded
@@ -193,6 +202,9 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000) -> None:
             print(f"RESULT {NAMES[algo]}_sampled_success_last{block // 1000}k {np.mean(lasts):.3f}")
         if kept_rates:
             print(f"RESULT {NAMES[algo]}_self_imitation_kept_success {np.mean(kept_rates):.3f}")
+        if ret_first:
+            print(f"RESULT {NAMES[algo]}_return_first{batches}_batches {np.mean(ret_first):.3f}")
+            print(f"RESULT {NAMES[algo]}_return_last{batches}_batches {np.mean(ret_last):.3f}")
 
 
 def report_final(args, start_policy: str, reports: dict) -> None:

@@ -1086,3 +1086,21 @@ def test_train_benchmark_refuses_an_unknown_preset_before_training(monkeypatch, 
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "'train/nope' not found" in err and "train/sil" in err
     assert not (tmp_path / "bench").exists()
+
+
+def test_train_benchmark_reports_the_return_of_the_first_and_last_batches(capsys):
+    """benchmarks/train.py's sampled-rollout report: per seed, the mean episode return of the first and
+    the last 5 training batches within the budget, and their means over seeds as RESULT lines."""
+    import runpy
+    from pathlib import Path
+
+    bench = runpy.run_path(str(Path(__file__).parents[2] / "benchmarks" / "train.py"))
+    rows = [{"frames": 2000 * (i + 1), "success_rate": 0.5, "episode_return": float(i)} for i in range(12)]
+    reports = {"ppo": [{"seed": 0, "train": rows}, {"seed": 1, "train": [{**r, "episode_return": r["episode_return"] + 10}
+                                                                       for r in rows]}]}
+    bench["report_sampled"](reports, frames=20_000)  # rows past 20k frames (11 and 12) are left out
+    out = capsys.readouterr().out
+    assert "ppo seed 0: episode return, first 5 batches 2.00, last 5 7.00" in out
+    assert "ppo seed 1: episode return, first 5 batches 12.00, last 5 17.00" in out
+    results = dict(line.split()[1:] for line in out.splitlines() if line.startswith("RESULT"))
+    assert results["ppo_moto_return_first5_batches"] == "7.000" and results["ppo_moto_return_last5_batches"] == "12.000"
