@@ -15,6 +15,7 @@ from moto_rl.agents.config import MOTO_REWARDS, TrainConfig
 from moto_rl.agents.report import add_fresh_eval
 from moto_rl.envs.collect import ensure_demos
 from moto_rl.envs.registry import get_task
+from moto_rl.errors import InputError
 
 logger = logging.getLogger(__name__)
 __all__ = ["TrainConfig", "prepare_policy", "run"]
@@ -113,7 +114,7 @@ def run(cfg: TrainConfig) -> dict[str, Any]:
     start = prepare_policy(cfg, prior)
     policy = MotoPolicy.from_pretrained(start).eval()
     if policy.config.image_size != prior.info.image_size or policy.config.dt != prior.dt:
-        raise ValueError(f"the policy reads {policy.config.image_size}px frames at dt={policy.config.dt} but the "
+        raise InputError(f"the policy reads {policy.config.image_size}px frames at dt={policy.config.dt} but the "
                          f"prior {cfg.prior} uses {prior.info.image_size}px at dt={prior.dt}")
     clips = demo_clips(cfg, policy, prior)
     lengths = ([e.length for e in clips.episodes] if clips is not None

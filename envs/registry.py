@@ -8,6 +8,8 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 
+from moto_rl.errors import InputError
+
 METAWORLD_INSTRUCTIONS: dict[str, str] = {
     "assembly": "put the ring on the peg",
     "basketball": "dunk the basketball into the basket",
@@ -108,7 +110,7 @@ SUITES = ("metaworld", "dmc")
 
 def list_tasks(suite: str | None = None) -> list[str]:
     if suite is not None and suite not in SUITES:
-        raise ValueError(f"unknown suite {suite!r}; allowed: {list(SUITES)}")
+        raise InputError(f"unknown suite {suite!r}; allowed: {list(SUITES)}")
     return [n for n, s in TASKS.items() if suite is None or s.suite == suite]
 
 
@@ -119,7 +121,7 @@ def get_task(name: str) -> TaskSpec:
         return TASKS[key]
     close = difflib.get_close_matches(key, list(TASKS), n=5, cutoff=0.5)
     hint = f"closest valid names: {close}" if close else "see `moto-rl tasks` for the full list"
-    raise ValueError(f"unknown task {name!r}; {hint}")
+    raise InputError(f"unknown task {name!r}; {hint}")
 
 
 def resolve_tasks(spec: str | list[str]) -> list[TaskSpec]:
@@ -134,7 +136,7 @@ def resolve_tasks(spec: str | list[str]) -> list[TaskSpec]:
         else:
             out.append(get_task(n))
     if not out:
-        raise ValueError(f"no tasks in {spec!r}")
+        raise InputError(f"no tasks in {spec!r}")
     return list(dict.fromkeys(out))
 
 

@@ -9,6 +9,7 @@ import sys
 from typing import Callable
 
 from moto_rl.config import add_config_arguments, config_from_args
+from moto_rl.errors import InputError
 
 # name -> (module, config class, run function, help, positional fields)
 COMMANDS: dict[str, tuple[str, str, str, str, tuple[str, ...]]] = {
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     try:
         run(cfg)
-    except (ValueError, FileNotFoundError) as exc:  # bad input found once the run looks at it
+    except (InputError, FileNotFoundError) as exc:  # bad input found once the run looks at it
         if os.environ.get("MOTO_RL_TRACEBACK", "") not in ("", "0"):
             raise
         print(f"moto-rl {cmd}: error: {exc}\n(set MOTO_RL_TRACEBACK=1 to see where it was raised)", file=sys.stderr)

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from moto_rl.errors import InputError
 from moto_rl.models.gpt import MotoGPT
 from moto_rl.models.tokenizer import LatentMotionTokenizer
 from moto_rl.utils.io import atomic_write_text
@@ -101,7 +102,7 @@ class MotoPrior(nn.Module):
             import difflib
 
             close = difflib.get_close_matches(key, list(self.info.instructions), n=5, cutoff=0.5)
-            raise ValueError(f"task {task!r} has no instruction in this prior; pass instruction=... "
+            raise InputError(f"task {task!r} has no instruction in this prior; pass instruction=... "
                              f"(closest known tasks: {close})")
         return self.info.instructions[key]
 
@@ -123,13 +124,13 @@ class MotoPrior(nn.Module):
         data = json.loads((path / PRIOR_FILE).read_text())
         unknown = set(data) - set(PriorInfo.__dataclass_fields__)
         if unknown:
-            raise ValueError(f"{path / PRIOR_FILE} has unknown fields {sorted(unknown)}")
+            raise InputError(f"{path / PRIOR_FILE} has unknown fields {sorted(unknown)}")
         info = PriorInfo(**data)
         if verify:
             for rel, digest in info.checksums.items():
                 got = sha256(path / rel)
                 if got != digest:
-                    raise ValueError(f"{path / rel} does not match its recorded checksum ({got[:12]}... vs "
+                    raise InputError(f"{path / rel} does not match its recorded checksum ({got[:12]}... vs "
                                      f"{digest[:12]}...): the file is corrupt or was replaced")
         tok = LatentMotionTokenizer.from_pretrained(path / "tokenizer", device=device)
         gpt = MotoGPT.from_pretrained(path / "gpt", device=device)

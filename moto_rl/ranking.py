@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from moto_rl.data.format import Episode
+from moto_rl.errors import InputError
 from moto_rl.prior import MotoPrior
 
 SCORES = ("conditional", "unconditional", "contrast", "pmi", "posterior")
@@ -58,7 +59,7 @@ def key_frames(traj: np.ndarray | Episode, prior: MotoPrior) -> tuple[np.ndarray
     if isinstance(traj, Episode):
         step = int(traj.meta.get("frame_step", 1))
         if prior.dt % step:
-            raise ValueError(f"episode stored every {step} env steps cannot give this prior's dt={prior.dt}")
+            raise InputError(f"episode stored every {step} env steps cannot give this prior's dt={prior.dt}")
         k = prior.dt // step
         frames = prior.check_frames(traj.frames, "episode frames")
         return frames[::k], traj.frame_index[::k].astype(np.int64)
@@ -93,7 +94,7 @@ def pair_log_likelihoods(trajectories: Sequence[np.ndarray | Episode], instructi
     for i, traj in enumerate(trajectories):
         frames, steps = key_frames(traj, prior)
         if len(frames) < 2:
-            raise ValueError(f"trajectory {i} has {len(frames)} key frame(s) at dt={prior.dt}: it needs at "
+            raise InputError(f"trajectory {i} has {len(frames)} key frame(s) at dt={prior.dt}: it needs at "
                              f"least {prior.dt + 1} env-rate frames")
         ids = prior.motion_ids(frames)  # (S, 8)
         per_traj.append((len(ids), steps[1:]))

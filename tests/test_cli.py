@@ -30,3 +30,37 @@ def test_bad_input_found_by_the_run_is_an_error_line_not_a_traceback(command, ca
     monkeypatch.setenv("MOTO_RL_TRACEBACK", "1")
     with pytest.raises(ValueError, match="unknown task 'drawer-opn'"):
         main([command, "--task", "drawer-opn", "--out", str(tmp_path)])
+
+
+def test_missing_folder_is_an_error_line_and_other_errors_keep_their_traceback(capsys, monkeypatch, tmp_path):
+    """A missing checkpoint folder is bad input (one line, exit 2); a ValueError that is not an
+    InputError (a bug, a NaN deep in torch) is not dressed up as one."""
+    import moto_rl.commands.eval_policy as eval_policy
+
+    monkeypatch.delenv("MOTO_RL_TRACEBACK", raising=False)
+    assert main(["eval", "--policy", str(tmp_path / "nope"), "--task", "drawer-open"]) == 2
+    err = capsys.readouterr().err
+    assert "moto-rl eval: error:" in err and "nope" in err and "config.json not found" in err
+
+    def broken(cfg):
+        raise ValueError("boom")
+
+    monkeypatch.setattr(eval_policy, "run", broken)
+    with pytest.raises(ValueError, match="boom"):
+        main(["eval", "--policy", str(tmp_path / "nope"), "--task", "drawer-open"])
+
+
+def test_checkpoint_that_does_not_match_its_config_is_an_input_error(tmp_path):
+    import json
+
+    from moto_rl.errors import InputError
+    from moto_rl.models.gpt import MotoGPT
+    from tests.tiny_prior import tiny_prior
+
+    tiny_prior().gpt.save_pretrained(tmp_path / "gpt")
+    cfg_file = tmp_path / "gpt" / "config.json"
+    cfg = json.loads(cfg_file.read_text())
+    cfg["n_embd"] = 2 * cfg["n_embd"]
+    cfg_file.write_text(json.dumps(cfg))
+    with pytest.raises(InputError, match="does not match its config"):
+        MotoGPT.from_pretrained(tmp_path / "gpt")

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from moto_rl.data.format import EpisodeError, read_episode
+from moto_rl.errors import InputError
 from moto_rl.ranking import SCORES, score_trajectories
 from moto_rl.utils.io import atomic_write_text
 
@@ -52,7 +53,7 @@ def load_trajectories(root: Path) -> tuple[list[str], list]:
             continue
         names.append(str(p.relative_to(root)) if p != root else p.name)
     if not trajs:
-        raise ValueError(f"no trajectories (.npz episodes or .npy frame arrays) under {root}")
+        raise InputError(f"no trajectories (.npz episodes or .npy frame arrays) under {root}")
     return names, trajs
 
 
@@ -85,7 +86,7 @@ def plot_curves(names, results, path: Path, title: str) -> None:
 
 def run(cfg: RankConfig) -> list[dict]:
     if not cfg.dir:
-        raise ValueError("give the folder to rank: moto-rl rank DIR --task TASK")
+        raise InputError("give the folder to rank: moto-rl rank DIR --task TASK")
     root = Path(cfg.dir)
     names, trajs = load_trajectories(root)
     task = cfg.task or None

@@ -34,6 +34,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from moto_rl.errors import InputError
 from moto_rl.utils.io import atomic_write_bytes
 
 logger = logging.getLogger(__name__)
@@ -41,7 +42,7 @@ FORMAT_VERSION = 1
 _ARRAYS = ("frames", "frame_index", "actions", "rewards", "successes", "states")
 
 
-class EpisodeError(ValueError):
+class EpisodeError(InputError):
     """A missing, truncated or malformed episode file; the message names the file."""
 
 

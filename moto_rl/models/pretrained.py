@@ -14,6 +14,7 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import nn
 
+from moto_rl.errors import InputError
 from moto_rl.utils.io import atomic_save_safetensors, atomic_write_text
 
 CONFIG_NAME = "config.json"
@@ -31,7 +32,7 @@ def config_from_dict(cls: type, data: dict[str, Any]) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} fields {unknown}; allowed: {sorted(fields)}")
+        raise InputError(f"unknown {cls.__name__} fields {unknown}; allowed: {sorted(fields)}")
     kwargs = {}
     for name, value in data.items():
         ftype = fields[name].type
@@ -100,7 +101,7 @@ class PretrainedMixin:
         data = json.loads(cfg_path.read_text())
         model_type = data.pop("model_type", cls.__name__)
         if model_type != cls.__name__:
-            raise ValueError(f"{directory} holds a {model_type}, not a {cls.__name__}")
+            raise InputError(f"{directory} holds a {model_type}, not a {cls.__name__}")
         data.update(config_overrides)
         config = config_from_dict(cls.config_class, data)
         model = cls(config)  # type: ignore[call-arg]
@@ -127,7 +128,7 @@ def load_state_dict_strict(model: nn.Module, state: dict[str, torch.Tensor], sou
     if bad_shapes:
         problems.append("shapes that disagree with the config: " + "; ".join(bad_shapes))
     if problems:
-        raise ValueError(f"checkpoint {source} does not match its config: " + " | ".join(problems))
+        raise InputError(f"checkpoint {source} does not match its config: " + " | ".join(problems))
     model.load_state_dict(state, strict=False)
 
 
@@ -146,5 +147,5 @@ def read_official_folder(directory: str | os.PathLike) -> tuple[dict[str, Any], 
                                     f"config.yaml and pytorch_model.bin")
     raw = yaml.safe_load(cfg_path.read_text())
     if not isinstance(raw, dict):
-        raise ValueError(f"{cfg_path} is not a yaml mapping")
+        raise InputError(f"{cfg_path} is not a yaml mapping")
     return raw, torch.load(w_path, map_location="cpu", weights_only=True), w_path
