@@ -11,6 +11,7 @@ import torch
 import yaml
 from safetensors.torch import load_file
 
+from moto_rl.errors import InputError
 from moto_rl.models.tokenizer import LatentMotionTokenizer, TokenizerConfig
 from moto_rl.models.tokenizer.official import load_official_state_dict
 from moto_rl.models.vision import (VisionEncoder, VisionEncoderConfig, postprocess_frames,
@@ -174,6 +175,7 @@ def test_official_state_dict_errors_name_the_key():
     with pytest.raises(ValueError, match="missing keys") as err:
         load_official_state_dict(model, missing)
     assert key in str(err.value) and "m_former.blocks.1.attn.k.weight" in str(err.value)
+    assert isinstance(err.value, InputError)  # the wrapped mismatch stays bad input: one CLI error line
 
     extra = dict(state, **{"m_former.embeddings.bogus": torch.zeros(3)})
     with pytest.raises(ValueError, match=r"unexpected keys.*m_former\.embeddings\.bogus"):

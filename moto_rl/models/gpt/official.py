@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from moto_rl.errors import InputError
 from moto_rl.models.gpt.configuration import MotoGPTConfig
 from moto_rl.models.pretrained import load_state_dict_strict
 from moto_rl.models.text_encoder import TextEncoderConfig
@@ -48,7 +49,7 @@ _SAME = ("embed_lang.", "embed_img.", "embed_patch.", "embed_ln.")
 
 def _require(cfg: dict[str, Any], key: str, where: str) -> Any:
     if key not in cfg:
-        raise ValueError(f"official config {where} has no {key!r}")
+        raise InputError(f"official config {where} has no {key!r}")
     return cfg[key]
 
 
@@ -60,19 +61,19 @@ def config_from_official(raw: dict[str, Any], text: TextEncoderConfig | None = N
     n_embd = int(_require(gpt, "n_embd", "model_causal_transformer.config"))
     hidden = int(raw.get("hidden_size", n_embd))
     if hidden != n_embd:
-        raise ValueError(f"official hidden_size {hidden} differs from the GPT n_embd {n_embd}")
+        raise InputError(f"official hidden_size {hidden} differs from the GPT n_embd {n_embd}")
     if raw.get("pred_discrete_arm_action", False):
-        raise ValueError("pred_discrete_arm_action=True checkpoints are not supported")
+        raise InputError("pred_discrete_arm_action=True checkpoints are not supported")
     mv = raw.get("model_vision") or {}
     if not mv.get("use_obs_feature", True):
-        raise ValueError("model_vision.use_obs_feature=False (no obs token) is not supported")
+        raise InputError("model_vision.use_obs_feature=False (no obs token) is not supported")
     img_dim, patch_dim = int(_require(raw, "img_feat_dim", where)), int(_require(raw, "patch_feat_dim", where))
     if vision is None:
         # Official: MAE-L, 224 px, 16 px patches (196 + [CLS]). A stub may state its token count.
         n_tokens = int(mv.get("num_tokens", 197))
         grid = math.isqrt(n_tokens - 1)
         if grid * grid != n_tokens - 1:
-            raise ValueError(f"model_vision.num_tokens {n_tokens} is not 1 + a square number of patches")
+            raise InputError(f"model_vision.num_tokens {n_tokens} is not 1 + a square number of patches")
         vision = VisionEncoderConfig(kind="precomputed", image_size=16 * grid, patch_size=16, hidden_size=img_dim)
     if text is None:
         text = TextEncoderConfig(kind="precomputed")
@@ -99,7 +100,7 @@ def config_from_official(raw: dict[str, Any], text: TextEncoderConfig | None = N
         vision=vision, text=text,
     )
     if values["activation"] not in ("relu", "gelu"):
-        raise ValueError(f"official activation_function {values['activation']!r} is not supported "
+        raise InputError(f"official activation_function {values['activation']!r} is not supported "
                          f"(relu or gelu)")
     values.update(overrides)
     return MotoGPTConfig(**values)
@@ -154,7 +155,7 @@ def convert_official_state_dict(state: dict[str, torch.Tensor], config: MotoGPTC
             parts.append(f"unexpected keys {sorted(unknown)}")
         if bad:
             parts.append("bad shapes: " + "; ".join(bad))
-        raise ValueError("official Moto-GPT checkpoint: " + " | ".join(parts))
+        raise InputError("official Moto-GPT checkpoint: " + " | ".join(parts))
     return out
 
 
@@ -165,7 +166,7 @@ def _check_buffers(state: dict[str, torch.Tensor], config: MotoGPTConfig) -> Non
     if f"{GPT_PREFIX}wte.weight" not in state:
         missing.append(f"{GPT_PREFIX}wte.weight")
     if missing:
-        raise ValueError(f"official Moto-GPT checkpoint: missing keys {missing}")
+        raise InputError(f"official Moto-GPT checkpoint: missing keys {missing}")
 
 
 def load_official(cls: type["MotoGPT"], directory: str | os.PathLike, text: TextEncoderConfig | None = None,
@@ -187,7 +188,7 @@ def load_official(cls: type["MotoGPT"], directory: str | os.PathLike, text: Text
     own = {k for k in model.state_dict() if not k.startswith(cls._skip_prefixes())}
     missing = sorted(official_name(k) for k in own - set(converted))
     if missing:
-        raise ValueError(f"official Moto-GPT checkpoint {w_path}: missing keys {missing}")
+        raise InputError(f"official Moto-GPT checkpoint {w_path}: missing keys {missing}")
     load_state_dict_strict(model, converted, source=str(w_path),
                            skip_prefixes=cls._skip_prefixes())
     logger.info("loaded official Moto-GPT from %s (%d layers x %d)", directory, config.n_layer, config.n_embd)

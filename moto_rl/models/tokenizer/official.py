@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from moto_rl.errors import InputError
 from moto_rl.models.pretrained import load_state_dict_strict
 from moto_rl.models.tokenizer.configuration import TokenizerConfig
 from moto_rl.models.vision import VisionEncoderConfig, preprocess_frames
@@ -79,7 +80,7 @@ def map_official_state_dict(state: dict[str, torch.Tensor]) -> tuple[dict[str, t
             continue
         ours = official_key_to_ours(key)
         if ours in mapped:
-            raise ValueError(f"official keys {names[ours]!r} and {key!r} both map to {ours!r}")
+            raise InputError(f"official keys {names[ours]!r} and {key!r} both map to {ours!r}")
         mapped[ours], names[ours] = value, key
     return mapped, names
 
@@ -89,19 +90,19 @@ def map_official_state_dict(state: dict[str, torch.Tensor]) -> tuple[dict[str, t
 def _target(node: dict, name: str, suffix: str) -> None:
     target = node.get("_target_")
     if not isinstance(target, str) or not target.split(".")[-1] == suffix:
-        raise ValueError(f"config.yaml: {name}._target_ must name {suffix}, got {target!r}")
+        raise InputError(f"config.yaml: {name}._target_ must name {suffix}, got {target!r}")
 
 
 def _get(node: dict, key: str, where: str) -> Any:
     if key not in node:
-        raise ValueError(f"config.yaml: {where} has no {key!r}")
+        raise InputError(f"config.yaml: {where} has no {key!r}")
     return node[key]
 
 
 def _same(a: dict, b: dict, key: str, default: Any) -> Any:
     va, vb = a.get(key, default), b.get(key, default)
     if va != vb:
-        raise ValueError(f"config.yaml: m_former.config.{key}={va!r} and decoder.config.{key}={vb!r} "
+        raise InputError(f"config.yaml: m_former.config.{key}={va!r} and decoder.config.{key}={vb!r} "
                          f"differ; moto_rl uses one value for both transformers")
     return va
 
@@ -109,7 +110,7 @@ def _same(a: dict, b: dict, key: str, default: Any) -> Any:
 def config_from_official(cfg: dict, mae_path: str | None = None) -> TokenizerConfig:
     """Build a :class:`TokenizerConfig` from the parsed official ``config.yaml``."""
     if not isinstance(cfg, dict):
-        raise ValueError(f"config.yaml must hold a mapping, got {type(cfg).__name__}")
+        raise InputError(f"config.yaml must hold a mapping, got {type(cfg).__name__}")
     _target(cfg, "<root>", "LatentMotionTokenizer")
     mf_node, dec_node = _get(cfg, "m_former", "<root>"), _get(cfg, "decoder", "<root>")
     vq, enc = _get(cfg, "vector_quantizer", "<root>"), _get(cfg, "image_encoder", "<root>")
@@ -122,36 +123,36 @@ def config_from_official(cfg: dict, mae_path: str | None = None) -> TokenizerCon
 
     # unsupported official options
     if mf_node.get("add_pooling_layer", False):
-        raise ValueError("config.yaml: m_former.add_pooling_layer=true is not supported")
+        raise InputError("config.yaml: m_former.add_pooling_layer=true is not supported")
     for key, want in (("query_fusion_mode", "add"), ("use_mask_token", False), ("is_io_hidden_states", False)):
         if dec_node.get(key, want) != want:
-            raise ValueError(f"config.yaml: decoder.{key}={dec_node[key]!r} is not supported (only {want!r})")
+            raise InputError(f"config.yaml: decoder.{key}={dec_node[key]!r} is not supported (only {want!r})")
     if vq.get("remap") is not None:
-        raise ValueError(f"config.yaml: vector_quantizer.remap={vq['remap']!r} is not supported")
+        raise InputError(f"config.yaml: vector_quantizer.remap={vq['remap']!r} is not supported")
     if int(dec.get("num_channels", 3)) != 3:
-        raise ValueError(f"config.yaml: decoder.config.num_channels={dec['num_channels']} (only 3)")
+        raise InputError(f"config.yaml: decoder.config.num_channels={dec['num_channels']} (only 3)")
 
     name = str(enc.get("pretrained_model_name_or_path", ""))
     if "mae" not in name.lower():
-        raise ValueError(f"config.yaml: image_encoder {name!r} is not an MAE; only MAE (ImageNet "
+        raise InputError(f"config.yaml: image_encoder {name!r} is not an MAE; only MAE (ImageNet "
                          f"normalisation) is supported")
     queries = int(_get(mf, "query_num", "m_former.config"))
     if int(dec.get("query_num", queries)) != queries:
-        raise ValueError(f"config.yaml: m_former query_num {queries} != decoder query_num {dec['query_num']}")
+        raise InputError(f"config.yaml: m_former query_num {queries} != decoder query_num {dec['query_num']}")
     e_dim = int(_get(vq, "e_dim", "vector_quantizer"))
     if int(cfg.get("codebook_dim", e_dim)) != e_dim:
-        raise ValueError(f"config.yaml: codebook_dim {cfg['codebook_dim']} != vector_quantizer.e_dim {e_dim}")
+        raise InputError(f"config.yaml: codebook_dim {cfg['codebook_dim']} != vector_quantizer.e_dim {e_dim}")
 
     image_size, patch = int(_get(dec, "image_size", "decoder.config")), int(_get(dec, "patch_size", "decoder.config"))
     if int(dec.get("encoder_stride", patch)) != patch:
-        raise ValueError(f"config.yaml: decoder encoder_stride {dec['encoder_stride']} != patch_size {patch}")
+        raise InputError(f"config.yaml: decoder encoder_stride {dec['encoder_stride']} != patch_size {patch}")
     if "num_patches" in dec and int(dec["num_patches"]) != (image_size // patch) ** 2:
-        raise ValueError(f"config.yaml: decoder num_patches {dec['num_patches']} != "
+        raise InputError(f"config.yaml: decoder num_patches {dec['num_patches']} != "
                          f"(image_size / patch_size)^2 = {(image_size // patch) ** 2}")
     frame_tokens = int(_get(mf, "num_patches", "m_former.config"))
     side = math.isqrt(frame_tokens - 1)
     if side * side != frame_tokens - 1 or image_size % side:
-        raise ValueError(f"config.yaml: m_former num_patches {frame_tokens} is not [CLS] + a square "
+        raise InputError(f"config.yaml: m_former num_patches {frame_tokens} is not [CLS] + a square "
                          f"grid of patches of a {image_size} px image")
     vision = VisionEncoderConfig(kind="mae" if mae_path else "precomputed", image_size=image_size,
                                  patch_size=image_size // side,
@@ -210,7 +211,7 @@ def load_official_state_dict(model, state: dict[str, torch.Tensor], source: str 
         involved = [f"{k} <-> {v}" for k, v in sorted(ours_to_official.items())
                     if k != v and re.search(rf"'{re.escape(k)}'|\b{re.escape(k)}:", str(err))]
         hint = f" | official names: {'; '.join(involved)}" if involved else ""
-        raise ValueError(f"{err}{hint}") from None
+        raise InputError(f"{err}{hint}") from None
 
 
 def official_name(ours: str) -> str:
