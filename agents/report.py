@@ -61,10 +61,12 @@ def fresh_eval(policy_dir: Path, task: str, episodes: int, max_steps: int, cache
 
 
 def fresh_eval_record(policy_dir: Path, task: str, episodes: int, max_steps: int, cache: Path,
-                      frames: int | None = None) -> dict[str, Any]:
+                      frames: int | None = None, key: dict[str, Any] | None = None) -> dict[str, Any]:
     """:func:`fresh_eval`'s cached record: its key, ``success_rate`` and ``successes`` (one per
-    episode, in seed order). A cache written before ``successes`` were recorded is evaluated again."""
-    key = fresh_eval_key(policy_dir, task, episodes, max_steps, frames)
+    episode, in seed order). A cache written before ``successes`` were recorded is evaluated again.
+    ``key``: :func:`fresh_eval_key` of these arguments where the caller has it already (hashing the
+    weights takes a while); it must match them."""
+    key = key or fresh_eval_key(policy_dir, task, episodes, max_steps, frames)
     if (old := cached_fresh_eval(cache, key)) is not None:
         return old
     from moto_rl.envs.evaluate import evaluate_policy
@@ -83,6 +85,11 @@ def fresh_eval_key(policy_dir: Path, task: str, episodes: int, max_steps: int,
             "episodes": episodes, "max_steps": max_steps, "seed": FRESH_EVAL_SEED, "frames": frames}
 
 
+def eval_tag(episodes: int, max_steps: int) -> str:
+    """The part of a cached evaluation's file name that says how it was evaluated."""
+    return f"{episodes}ep_{max_steps}steps"
+
+
 def cached_fresh_eval(cache: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     """The record in ``cache`` if it was computed under ``key`` (:func:`fresh_eval_key`) and holds
     per-episode ``successes``; None otherwise (nothing is evaluated)."""
@@ -96,14 +103,14 @@ def start_eval_cache(start_policy: Path, task: str, episodes: int, max_steps: in
     """Where the start policy's fresh evaluation on ``task`` is cached: in the policy's own folder, so
     that every run from one start (each seed's OUT, each benchmark folder) evaluates it once; in
     ``out`` when that folder cannot be written (a policy installed read-only, for instance)."""
-    folder, tag = Path(start_policy), f"{task}_{episodes}ep_{max_steps}steps"
+    folder, tag = Path(start_policy), f"{task}_{eval_tag(episodes, max_steps)}"
     return folder / f"fresh_eval_{tag}.json" if os.access(folder, os.W_OK) else Path(out) / f"pre_rl_eval_{tag}.json"
 
 
 def final_eval_cache(run_dir: Path, episodes: int, max_steps: int) -> Path:
     """Where a run's final policy (``run_dir/final``) caches its fresh evaluation, shared by
     ``moto-rl train --final-episodes``, ``benchmarks/train.py`` and the benchmarks that read it."""
-    return Path(run_dir) / f"final_eval_{episodes}ep_{max_steps}steps.json"
+    return Path(run_dir) / f"final_eval_{eval_tag(episodes, max_steps)}.json"
 
 
 def add_fresh_eval(cfg: TrainConfig, start_policy: Path, report: dict[str, Any]) -> dict[str, Any]:

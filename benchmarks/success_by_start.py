@@ -62,7 +62,8 @@ def cached_successes(policy: Path, task: str, episodes: int, max_steps: int) -> 
         if (old := cached_fresh_eval(cache, {**key, "frames": frames})):
             return np.array(old["successes"], bool)
     cache, frames = caches[-1]
-    return np.array(fresh_eval_record(policy, task, episodes, max_steps, cache, frames)["successes"], bool)
+    record = fresh_eval_record(policy, task, episodes, max_steps, cache, frames, key={**key, "frames": frames})
+    return np.array(record["successes"], bool)
 
 
 def main(argv: list[str] | None = None) -> None:

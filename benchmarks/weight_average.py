@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from moto_rl.agents.report import final_eval_cache, fresh_eval
+from moto_rl.agents.report import eval_tag, final_eval_cache, fresh_eval
 from moto_rl.training.checkpoint import average_model_checkpoints, list_checkpoints
 
 
@@ -69,7 +69,7 @@ def main() -> None:
                 folder, cache, key = run / "final", final_eval_cache(run, args.episodes, steps), frames[-1]
             else:
                 folder = chosen[0] / "model" if k == 1 else average_model_checkpoints(chosen, run / f"average_last{k}")
-                cache = run / f"average_last{k}_eval_{args.episodes}ep_{steps}steps.json"
+                cache = run / f"average_last{k}_eval_{eval_tag(args.episodes, steps)}.json"
                 key = frames[0] * 10**9 + frames[-1]  # a later average over other checkpoints is recomputed
             rate = fresh_eval(folder, cfg["task"], args.episodes, steps, cache, key)
             table[k].append(rate)

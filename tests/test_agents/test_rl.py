@@ -543,7 +543,12 @@ def test_success_by_start_bins_cached_per_episode_successes(assets, tmp_path, mo
     main(argv)
     assert len(calls) == 1  # the start cache still serves
     start_cache.unlink()
-    main(argv)
+    import moto_rl.agents.report as report
+
+    digests, real_digest = [], report.weights_digest
+    monkeypatch.setattr(report, "weights_digest", lambda *a: digests.append(1) or real_digest(*a))
+    main(argv)  # a miss: evaluated, its weights hashed once
+    assert len(calls) == 2 and len(digests) == 1
     main(argv)
     assert len(calls) == 2 and (policy.parent / "final_eval_4ep_8steps.json").is_file()
     with pytest.raises(SystemExit):
