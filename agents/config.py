@@ -85,6 +85,12 @@ class OptimConfig:
                                                                     "critic only (the actor gets just the imitation "
                                                                     "term): an untrained critic's advantages or "
                                                                     "Q-gradients are noise"})
+    imitation_lr: float = field(default=0.0, metadata={"help": "learning rate of a second Adam that steps the "
+                                                               "actor on the imitation term alone, after each RL "
+                                                               "step at lr; 0 = the imitation term joins the RL loss "
+                                                               "in one Adam at lr. Adam's step does not scale with a "
+                                                               "term's weight: this sets how far each moves the "
+                                                               "policy. bc and sil train at it instead of lr"})
     ref_kl_coeff: float = field(default=0.0, metadata={"help": "weight of KL(policy || the policy RL started "
                                                                "from) on each update's own frames: an anchor "
                                                                "against drift where the demos are not; 0 = off"})
@@ -95,6 +101,8 @@ class OptimConfig:
             raise ValueError(f"{name} critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
         if self.ref_kl_coeff < 0:
             raise ValueError(f"{name} ref_kl_coeff must be >= 0, got {self.ref_kl_coeff}")
+        if self.imitation_lr < 0:
+            raise ValueError(f"{name} imitation_lr must be >= 0, got {self.imitation_lr}")
         if self.std_lr < 0:
             raise ValueError(f"{name} std_lr must be >= 0, got {self.std_lr}")
         for key in ("lr", "critic_lr", "max_grad_norm"):

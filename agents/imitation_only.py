@@ -3,7 +3,7 @@ self-imitation (``--algo sil``), both on PPO's update schedule with the RL loss 
 
 Each "batch" of ``ppo.frames_per_batch`` frames makes as many optimizer steps as a PPO batch does
 (``epochs * frames_per_batch / minibatch_size``), each on the imitation term alone, with PPO's
-policy learning rate and the same imitation weight schedule over frames. No env is stepped: the
+policy learning rate (its ``imitation_lr`` where that is set) and the same imitation weight schedule over frames. No env is stepped: the
 frames are virtual, so that evaluations line up with the PPO runs. What PPO + imitation gains over
 this control is what the reward added.
 
@@ -29,7 +29,8 @@ class ImitationOnly:
     def __init__(self, cfg: PPOConfig, actor, policy, state_dim: int, act_dim: int, action_spec,
                  imitation: ImitationTerm):
         self.cfg, self.policy, self.imitation = cfg, policy, imitation
-        self.optimizers = {"actor": actor_optimizer(policy, cfg.lr, cfg.std_lr)}
+        # at PPO's imitation_lr where it is set: the imitation steps of PPO + imitation at that setting
+        self.optimizers = {"actor": actor_optimizer(policy, cfg.imitation_lr or cfg.lr, cfg.std_lr)}
         self.modules: dict = {}
 
     @property
@@ -39,8 +40,8 @@ class ImitationOnly:
     def update(self, batch, frames: int) -> dict[str, float]:
         means = MeanMetrics()
         for _ in range(self.steps_per_batch):
-            means.add(step_with_imitation({}, self.imitation, self.policy, frames,
-                                          list(self.optimizers.values()), self.cfg.max_grad_norm))
+            means.add(step_with_imitation({}, self.imitation, self.policy, frames, self.optimizers,
+                                          self.cfg.max_grad_norm))
         return means.means()
 
     def extra_save(self, folder) -> None:

@@ -40,7 +40,8 @@ from moto_rl.agents.anchor import start_policy_anchor
 from moto_rl.agents.config import PPOConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_value
-from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation, trainable
+from moto_rl.agents.updates import (MeanMetrics, actor_optimizer, imitation_optimizer, step_with_imitation,
+                                   trainable)
 
 
 RL_TERMS = ("loss_objective", "loss_critic", "loss_entropy")
@@ -89,7 +90,8 @@ class PPO:
                                 normalize_advantage=cfg.advantage_norm == "minibatch",
                                 loss_critic_type="smooth_l1")
         self.optimizers = {"actor": actor_optimizer(policy, cfg.lr, cfg.std_lr),
-                           "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr)}
+                           "critic": torch.optim.Adam(trainable(self.critic), lr=cfg.critic_lr),
+                           **imitation_optimizer(policy, cfg)}
         self.modules = {"critic": self.critic}
         self.anchor = start_policy_anchor(actor, cfg.ref_kl_coeff)  # before a resume loads weights
         self.groups: tuple[int, int] | None = None  # (max_steps, group) for ``advantage='group'``
@@ -129,8 +131,8 @@ class PPO:
                 if anchored and rl_on:
                     dist = self.loss.last_dist.base_dist
                     terms["loss_ref_kl"] = self.anchor.loss(dist.loc, dist.scale, mb["ref_loc"], mb["ref_scale"])
-                metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
-                                              list(self.optimizers.values()), cfg.max_grad_norm)
+                metrics = step_with_imitation(terms, self.imitation, self.policy, frames, self.optimizers,
+                                              cfg.max_grad_norm)
                 # how far each step moves the policy from the one that collected the batch
                 means.add({**metrics, "approx_kl": approx_kl, "clip_fraction": float(out["clip_fraction"]),
                            "rl_step_fraction": float(rl_on),

@@ -24,7 +24,7 @@ from moto_rl.agents.anchor import start_policy_anchor
 from moto_rl.agents.config import SACConfig
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
-from moto_rl.agents.updates import MeanMetrics, actor_optimizer, step_with_imitation
+from moto_rl.agents.updates import MeanMetrics, actor_optimizer, imitation_optimizer, step_with_imitation
 from moto_rl.utils.plain_pickle import check_plain_pickle
 
 RL_TERMS = ("loss_actor", "loss_qvalue", "loss_alpha")
@@ -61,7 +61,8 @@ class SAC:
         self.alpha_opt = torch.optim.Adam([self.loss.log_alpha], lr=cfg.critic_lr)
         self.modules = {"loss": self.loss}
         self.anchor = start_policy_anchor(actor, cfg.ref_kl_coeff)  # before a resume loads weights
-        self.optimizers = {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt}
+        self.optimizers = {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt,
+                           **imitation_optimizer(policy, cfg)}
 
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         cfg = self.cfg
@@ -77,8 +78,8 @@ class SAC:
             if self.anchor is not None and rl_on:
                 terms["loss_ref_kl"] = self.anchor.loss(*self.loss.last_loc_scale,
                                                         *self.anchor.reference_loc_scale(sample["pixels"]))
-            metrics = step_with_imitation(terms, self.imitation, self.policy, frames,
-                                          list(self.optimizers.values()), cfg.max_grad_norm)
+            metrics = step_with_imitation(terms, self.imitation, self.policy, frames, self.optimizers,
+                                          cfg.max_grad_norm)
             self.target.step()
             means.add({**metrics, "alpha": float(out["alpha"]), "entropy": float(out["entropy"]),
                        "rl_step_fraction": float(rl_on)})

@@ -40,13 +40,34 @@ def optimizer_step(optimizers: list[torch.optim.Optimizer], loss: torch.Tensor, 
     return max(norms) if norms else 0.0
 
 
+def imitation_optimizer(policy: nn.Module, cfg) -> dict[str, torch.optim.Adam]:
+    """``{"imitation": Adam}`` over the policy's weights at ``cfg.imitation_lr`` when that is > 0, to
+    add to an algorithm's optimizers (and so to its checkpoints); ``{}`` otherwise."""
+    return {"imitation": actor_optimizer(policy, cfg.imitation_lr, cfg.std_lr)} if cfg.imitation_lr else {}
+
+
 def step_with_imitation(terms: dict[str, torch.Tensor], imitation, policy: nn.Module, frames: int,
-                        optimizers: list[torch.optim.Optimizer], max_grad_norm: float) -> dict[str, float]:
-    """One optimizer step on the RL loss ``terms`` plus the imitation term -> this step's metrics."""
+                        optimizers: dict[str, torch.optim.Optimizer], max_grad_norm: float) -> dict[str, float]:
+    """One optimizer step on the RL loss ``terms`` plus the imitation term -> this step's metrics.
+
+    With an ``"imitation"`` optimizer (:func:`imitation_optimizer`) the two take separate steps: the
+    others step on ``terms``, then that one on the imitation term, computed after the first step.
+    Adam's step does not grow or shrink with a loss term's weight, so only separate optimizers set
+    how far each gradient moves the policy."""
+    rest = [o for k, o in optimizers.items() if k != "imitation"]
+    if "imitation" in optimizers:
+        metrics = {k: v.item() for k, v in terms.items()}
+        if terms:
+            metrics["grad_norm"] = optimizer_step(rest, sum(terms.values()), max_grad_norm)
+        il, il_metrics = imitation.loss(policy, frames)
+        if il is not None:
+            metrics.update(loss_imitation=il.item(), **il_metrics,
+                           grad_norm_imitation=optimizer_step([optimizers["imitation"]], il, max_grad_norm))
+        return metrics
     il, il_metrics = imitation.loss(policy, frames)
     if il is not None:
         terms = {**terms, "loss_imitation": il}
-    gnorm = optimizer_step(optimizers, sum(terms.values()), max_grad_norm)
+    gnorm = optimizer_step(rest, sum(terms.values()), max_grad_norm)
     return {**{k: v.item() for k, v in terms.items()}, **il_metrics, "grad_norm": gnorm}
 
 

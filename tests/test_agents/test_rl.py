@@ -1109,3 +1109,41 @@ def test_train_benchmark_reports_the_return_of_the_first_and_last_batches(capsys
     assert "ppo seed 1: episode return, first 5 batches 12.00, last 5 17.00" in out
     results = dict(line.split()[1:] for line in out.splitlines() if line.startswith("RESULT"))
     assert results["ppo_moto_return_first5_batches"] == "7.000" and results["ppo_moto_return_last5_batches"] == "12.000"
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_imitation_lr_steps_the_imitation_term_with_its_own_adam(assets, tmp_path, algo):
+    """With ``imitation_lr`` the RL loss steps at ``lr`` and the imitation term at ``imitation_lr``,
+    each with its own Adam: with lr all but 0, the weights move by about imitation_lr (Adam's first
+    steps move a weight by about its learning rate), not by lr as they do without it; the second
+    optimizer is in the checkpoint."""
+    tiny, big = 1e-12, 1e-3
+    sub = dict(frames_per_batch=16, lr=tiny, critic_lr=tiny)
+    ppo, sac = PPOConfig(minibatch_size=8, epochs=2, **sub), SACConfig(updates_per_batch=2, warmup_frames=16,
+                                                                       batch_size=8, **sub)
+    split = {"ppo": PPOConfig(minibatch_size=8, epochs=2, imitation_lr=big, **sub),
+             "sac": SACConfig(updates_per_batch=2, warmup_frames=16, batch_size=8, imitation_lr=big, **sub)}
+    before = MotoPolicy.from_pretrained(assets / "policy").state_dict()
+
+    def moved(run_dir):
+        after = params(run_dir)
+        return max(float((after[k].float() - before[k].float()).abs().max()) for k in before if k.startswith("gpt"))
+
+    run(config(assets, tmp_path / "one", algo, frames=16, ppo=ppo, sac=sac, bc_schedule="constant"))
+    report = run(config(assets, tmp_path / "two", algo, frames=16, bc_schedule="constant",
+                        **{algo: split[algo], "ppo" if algo == "sac" else "sac": ppo if algo == "sac" else sac}))
+    row = report["train"][-1]
+    assert np.isfinite(row["loss_imitation"]) and np.isfinite(row["grad_norm_imitation"]) and "grad_norm" in row
+    assert moved(tmp_path / "one") < 1e-6
+    assert 0.2 * big < moved(tmp_path / "two") < 20 * big
+    ckpt = sorted((tmp_path / "two" / "checkpoints").iterdir())[-1]
+    assert "imitation" in torch.load(ckpt / "state.pt", weights_only=True)["optimizers"]
+    with pytest.raises(ValueError, match="imitation_lr must be >= 0"):
+        PPOConfig(imitation_lr=-1.0)
+
+
+def test_imitation_only_trains_at_imitation_lr_where_it_is_set(assets, tmp_path):
+    cfg = config(assets, tmp_path, "sil", self_imitation_top=0.5,
+                 ppo=PPOConfig(frames_per_batch=16, minibatch_size=8, epochs=2, lr=1e-5, imitation_lr=1e-3))
+    groups = rl_run(cfg).algo.optimizers["actor"].param_groups
+    assert [g["lr"] for g in groups] == [1e-3]
