@@ -3,9 +3,9 @@ self-imitation (``--algo sil``), both on PPO's update schedule with the RL loss 
 
 Each "batch" of ``ppo.frames_per_batch`` frames makes as many optimizer steps as a PPO batch does
 (``epochs * frames_per_batch / minibatch_size``), each on the imitation term alone, with PPO's
-policy learning rate (its ``imitation_lr`` where that is set) and the same imitation weight schedule over frames. No env is stepped: the
-frames are virtual, so that evaluations line up with the PPO runs. What PPO + imitation gains over
-this control is what the reward added.
+policy learning rate (its ``imitation_lr`` where that is set) and the same imitation weight
+schedule over frames. No env is stepped: the frames are virtual, so that evaluations line up with
+the PPO runs. What PPO + imitation gains over this control is what the reward added.
 
 ``--algo sil`` does step the env: it collects whole episodes with the stochastic actor like PPO,
 and the reward's only role is to rank them. The episodes whose return is in the top fraction
