@@ -169,9 +169,12 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000, batches: int
     scores) per ``block`` frames, per seed, from each report's training rows; RESULT lines for the
     first and the last block. The evaluations above measure the deterministic policy instead. Also
     the mean episode return (of the run's own reward, as the run normalised it) over the first and
-    the last ``batches`` batches: whether the run climbed its reward."""
+    the last ``batches`` batches: whether the run climbed its reward. For PPO, the approximate KL
+    that each batch's updates moved the policy by (PPO's and the imitation's steps together), in the
+    first batch (where the kept set of self-imitation is still empty and the demos are fit, so
+    mostly PPO's) and on average."""
     for algo in [a for a, (train_algo, _) in RUNS.items() if train_algo in MOTO_RL]:
-        firsts, lasts, kept_rates, ret_first, ret_last = [], [], [], [], []
+        firsts, lasts, kept_rates, ret_first, ret_last, kl_first, kl_mean = [], [], [], [], [], [], []
         for rep in reports.get(algo, []):
             rows = [r for r in rep.get("train", []) if "success_rate" in r and r["frames"] <= frames]
             if not rows:
@@ -190,6 +193,12 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000, batches: int
                 ret_last.append(float(np.mean(returns[-batches:])))
                 print(f"{algo} seed {rep['seed']}: episode return, first {batches} batches {ret_first[-1]:.2f}, "
                       f"last {batches} {ret_last[-1]:.2f}")
+            kls = [r["approx_kl"] for r in rows if "approx_kl" in r]
+            if kls:
+                kl_first.append(kls[0])
+                kl_mean.append(float(np.mean(kls)))
+                print(f"{algo} seed {rep['seed']}: approx. KL per batch, first {kl_first[-1]:.3f}, "
+                      f"mean {kl_mean[-1]:.3f}")
             kept = [(r["sil_kept_success"] * r["sil_kept_batch"], r["sil_kept_batch"]) for r in rows
                     if r.get("sil_kept_batch")]
             if kept:  # a self-imitation run: how often the episodes the reward kept really succeeded
@@ -205,6 +214,9 @@ def report_sampled(reports: dict, frames: int, block: int = 10_000, batches: int
         if ret_first:
             print(f"RESULT {NAMES[algo]}_return_first{batches}_batches {np.mean(ret_first):.3f}")
             print(f"RESULT {NAMES[algo]}_return_last{batches}_batches {np.mean(ret_last):.3f}")
+        if kl_first:
+            print(f"RESULT {NAMES[algo]}_kl_first_batch {np.mean(kl_first):.3f}")
+            print(f"RESULT {NAMES[algo]}_kl_mean_batch {np.mean(kl_mean):.3f}")
 
 
 def report_final(args, start_policy: str, reports: dict) -> None:

@@ -1093,14 +1093,15 @@ def test_train_benchmark_refuses_an_unknown_preset_before_training(monkeypatch, 
     assert not (tmp_path / "bench").exists()
 
 
-def test_train_benchmark_reports_the_return_of_the_first_and_last_batches(capsys):
+def test_train_benchmark_reports_the_return_of_the_first_and_last_batches_and_the_kl(capsys):
     """benchmarks/train.py's sampled-rollout report: per seed, the mean episode return of the first and
     the last 5 training batches within the budget, and their means over seeds as RESULT lines."""
     import runpy
     from pathlib import Path
 
     bench = runpy.run_path(str(Path(__file__).parents[2] / "benchmarks" / "train.py"))
-    rows = [{"frames": 2000 * (i + 1), "success_rate": 0.5, "episode_return": float(i)} for i in range(12)]
+    rows = [{"frames": 2000 * (i + 1), "success_rate": 0.5, "episode_return": float(i), "approx_kl": 0.1 * (i + 1)}
+            for i in range(12)]
     reports = {"ppo": [{"seed": 0, "train": rows}, {"seed": 1, "train": [{**r, "episode_return": r["episode_return"] + 10}
                                                                        for r in rows]}]}
     bench["report_sampled"](reports, frames=20_000)  # rows past 20k frames (11 and 12) are left out
@@ -1109,6 +1110,8 @@ def test_train_benchmark_reports_the_return_of_the_first_and_last_batches(capsys
     assert "ppo seed 1: episode return, first 5 batches 12.00, last 5 17.00" in out
     results = dict(line.split()[1:] for line in out.splitlines() if line.startswith("RESULT"))
     assert results["ppo_moto_return_first5_batches"] == "7.000" and results["ppo_moto_return_last5_batches"] == "12.000"
+    assert "ppo seed 0: approx. KL per batch, first 0.100, mean 0.550" in out  # batches 1-10: mean 0.55
+    assert results["ppo_moto_kl_first_batch"] == "0.100" and results["ppo_moto_kl_mean_batch"] == "0.550"
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
