@@ -300,6 +300,11 @@ class TrainConfig:
         if self.algo in ("bc", "sil") and not self.imitation.active:
             raise ValueError(f"--algo {self.algo} trains on the imitation term alone: give it a weight "
                              "(--bc-weight > 0)")
+        optim = self.sac if self.algo == "sac" else self.ppo  # bc and sil train on PPO's settings
+        if optim.imitation_lr and not self.imitation.active:
+            prefix = "sac" if self.algo == "sac" else "ppo"
+            raise ValueError(f"--{prefix}.imitation_lr {optim.imitation_lr} steps the imitation term, which is off: "
+                             "give it a weight (--bc-weight > 0) or leave imitation_lr at 0")
         if self.algo == "sil" and not self.self_imitation_top:
             raise ValueError("--algo sil imitates the rollouts the reward ranks highest: say which share with "
                              "--self-imitation-top (e.g. 0.25)")
