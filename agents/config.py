@@ -95,8 +95,13 @@ class OptimConfig:
                                                                "from) on each update's own frames: an anchor "
                                                                "against drift where the demos are not; 0 = off"})
 
+    @property
+    def name(self) -> str:
+        """``ppo`` or ``sac``: the prefix of these settings' flags."""
+        return type(self).__name__.removesuffix("Config").lower()
+
     def __post_init__(self) -> None:
-        name = type(self).__name__.removesuffix("Config").lower()
+        name = self.name
         if self.critic_warmup_batches < 0:
             raise ValueError(f"{name} critic_warmup_batches must be >= 0, got {self.critic_warmup_batches}")
         if self.ref_kl_coeff < 0:
@@ -300,11 +305,9 @@ class TrainConfig:
         if self.algo in ("bc", "sil") and not self.imitation.active:
             raise ValueError(f"--algo {self.algo} trains on the imitation term alone: give it a weight "
                              "(--bc-weight > 0)")
-        optim = self.sac if self.algo == "sac" else self.ppo  # bc and sil train on PPO's settings
-        if optim.imitation_lr and not self.imitation.active:
-            prefix = "sac" if self.algo == "sac" else "ppo"
-            raise ValueError(f"--{prefix}.imitation_lr {optim.imitation_lr} steps the imitation term, which is off: "
-                             "give it a weight (--bc-weight > 0) or leave imitation_lr at 0")
+        if self.optim.imitation_lr and not self.imitation.active:
+            raise ValueError(f"--{self.optim.name}.imitation_lr {self.optim.imitation_lr} steps the imitation term, "
+                             "which is off: give it a weight (--bc-weight > 0) or leave imitation_lr at 0")
         if self.algo == "sil" and not self.self_imitation_top:
             raise ValueError("--algo sil imitates the rollouts the reward ranks highest: say which share with "
                              "--self-imitation-top (e.g. 0.25)")
@@ -378,6 +381,12 @@ class TrainConfig:
         return ImitationConfig(weight=self.bc_weight, final=self.bc_final, schedule=self.bc_schedule,
                                decay_frames=self.bc_decay_frames, motion_weight=self.motion_weight,
                                batch_size=self.bc_batch_size, demos=self.demos, data=self.demo_data)
+
+    @property
+    def optim(self) -> OptimConfig:
+        """The optimiser settings the algorithm's updates run on: SAC's for sac, PPO's otherwise (bc and
+        sil follow PPO's update schedule)."""
+        return self.sac if self.algo == "sac" else self.ppo
 
     @property
     def frames_per_batch(self) -> int:

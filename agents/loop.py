@@ -105,8 +105,7 @@ class RLRun:
         self.actor = make_actor(policy, self.instruction, tenv.action_spec, cfg.precision)
         self.imitation = ImitationTerm(cfg.imitation, clips, cfg.seed, cfg.precision)
         self.self_imitation = make_self_imitation(cfg, clips, prior, spec.name, self.instruction)
-        algo_cfg = cfg.sac if cfg.algo == "sac" else cfg.ppo  # bc and sil follow PPO's update schedule
-        self.algo = ALGORITHMS[cfg.algo](algo_cfg, self.actor, policy, state_dim, policy.config.act_dim,
+        self.algo = ALGORITHMS[cfg.algo](cfg.optim, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)
         if cfg.algo == "ppo" and cfg.ppo.advantage == "group":
             self.algo.use_groups(cfg.max_steps, cfg.self_imitation_group)
