@@ -7,7 +7,7 @@
 # under the legacy stride 1; benchmarks/RESULTS.md). Those runs kept at most 32 rollouts, the oldest
 # dropped; from a second start (0.80), where that cap gave 0.85 / 0.76 / 0.74, holding every kept
 # rollout gave 0.96 / 0.92 / 0.93 on the same 3 seeds (session 50), hence keep 128 here since then;
-# from a third start (0.84) it gave 0.84 / 0.94 / 0.97 / 0.96 / 0.94 / 0.86 / 0.92 / 0.99 / 0.92 over 9 seeds (sessions 54-58).
+# from a third start (0.84) it gave 0.84 / 0.94 / 0.97 / 0.96 / 0.94 / 0.86 / 0.92 / 0.99 / 0.92 / 0.83 over 10 seeds (sessions 54-58).
 base: train
 algo: sil
 bc_schedule: constant
