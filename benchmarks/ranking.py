@@ -16,6 +16,7 @@ without the instruction.
 
     python benchmarks/ranking.py [--model moto-metaworld] [--groups 50] [--score contrast]
         [--cache runs/ranking_groups] [--posterior] [--variants] [--seed 100000]
+        [--tokenizer DIR] [--gpt DIR]
 
 Groups are cached as ``CACHE/<task>_<seed>.npz`` (a seed that gave no group leaves a ``.none``
 file), so a rerun (another model, another score) skips the simulator. Every group is scored
@@ -25,6 +26,9 @@ prior's task instructions (50 Moto-GPT passes per window instead of 2). ``--vari
 ``pmi`` taken over part of the trajectory or made robust to single pairs (``VARIANTS``), from the
 same curves: is the whole-trajectory mean the right way to read them? ``--seed`` moves the groups
 to other start states (another 50 groups per split), to see how much the figures owe to the seeds.
+``--tokenizer`` / ``--gpt`` score with other models under ``--model``'s prior settings (dt, camera,
+instructions, held-out tasks, score): a pipeline's ``tokenizer/final`` and a Moto-GPT trainer
+checkpoint's ``model`` folder, to measure a checkpoint without packaging it.
 """
 from __future__ import annotations
 
@@ -36,6 +40,9 @@ import numpy as np
 
 import moto_rl.envs as E
 from moto_rl.envs.policies import make_policy
+from moto_rl.models.gpt import MotoGPT
+from moto_rl.models.tokenizer import LatentMotionTokenizer
+from moto_rl.prior import MotoPrior
 from moto_rl.ranking import (SCORES, chunked_windows, combine_scores, get_prior, instruction_posterior,
                              pair_log_likelihoods, scoring_texts)
 
@@ -189,6 +196,18 @@ def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, c
     return {s: {k: float(np.mean(v)) for k, v in a.items()} for s, a in acc.items()}, made
 
 
+def swap_models(prior: MotoPrior, tokenizer: str, gpt: str) -> MotoPrior:
+    """``prior`` with its tokenizer and/or Moto-GPT loaded from other folders; its settings kept."""
+    if not tokenizer and not gpt:
+        return prior
+    tok = LatentMotionTokenizer.from_pretrained(tokenizer) if tokenizer else prior.tokenizer
+    model = MotoGPT.from_pretrained(gpt) if gpt else prior.gpt
+    if model.config.codebook_size != tok.codebook_size:
+        raise SystemExit(f"--gpt reads {model.config.codebook_size} motion codes but the tokenizer has "
+                         f"{tok.codebook_size}: pass the tokenizer it was trained on (--tokenizer)")
+    return MotoPrior(tok, model, prior.info).eval()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default="moto-metaworld")
@@ -201,6 +220,9 @@ def main() -> None:
     ap.add_argument("--posterior", action="store_true", help="also report the experimental posterior score")
     ap.add_argument("--variants", action="store_true", help="also report pmi over parts of the trajectory "
                                                             "and robust to single pairs (VARIANTS)")
+    ap.add_argument("--tokenizer", default="", help="score with this tokenizer folder instead of the prior's")
+    ap.add_argument("--gpt", default="", help="score with this Moto-GPT folder instead of the prior's (it must "
+                                              "have been trained on the ids of the tokenizer in use)")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     headline_arg = args.score
@@ -208,7 +230,7 @@ def main() -> None:
     if headline_arg and headline_arg not in SCORES and headline_arg not in VARIANTS:
         raise SystemExit(f"unknown --score {headline_arg!r}; allowed: {list(SCORES) + list(VARIANTS)}")
     scores += list(VARIANTS) if args.variants or headline_arg in VARIANTS else []
-    prior = get_prior(args.model)
+    prior = swap_models(get_prior(args.model), args.tokenizer, args.gpt)
     headline = args.score or prior.info.score
     train_tasks = [t for t in args.train_tasks.split(",") if t not in prior.info.heldout_tasks]
     held = prior.info.heldout_tasks
