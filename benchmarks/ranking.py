@@ -202,10 +202,7 @@ def swap_models(prior: MotoPrior, tokenizer: str, gpt: str) -> MotoPrior:
         return prior
     tok = LatentMotionTokenizer.from_pretrained(tokenizer) if tokenizer else prior.tokenizer
     model = MotoGPT.from_pretrained(gpt) if gpt else prior.gpt
-    if model.config.codebook_size != tok.codebook_size:
-        raise SystemExit(f"--gpt reads {model.config.codebook_size} motion codes but the tokenizer has "
-                         f"{tok.codebook_size}: pass the tokenizer it was trained on (--tokenizer)")
-    return MotoPrior(tok, model, prior.info).eval()
+    return MotoPrior(tok, model, prior.info).eval()  # checks that the two share one codebook
 
 
 def main() -> None:

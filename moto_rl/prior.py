@@ -78,6 +78,9 @@ class MotoPrior(nn.Module):
         if tokenizer.config.image_size != info.image_size:
             raise ValueError(f"tokenizer image_size {tokenizer.config.image_size} != prior image_size "
                              f"{info.image_size}")
+        if gpt.config.codebook_size != tokenizer.codebook_size:
+            raise ValueError(f"Moto-GPT reads {gpt.config.codebook_size} motion codes but the tokenizer has "
+                             f"{tokenizer.codebook_size}: pair the GPT with the tokenizer it was trained on")
 
     @property
     def dt(self) -> int:

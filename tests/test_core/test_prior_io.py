@@ -1,6 +1,10 @@
+import dataclasses
+
 import numpy as np
+import pytest
 import torch
 
+from moto_rl.models.gpt import MotoGPT
 from moto_rl.prior import MotoPrior
 from tests.tiny_prior import SIZE, tiny_prior
 
@@ -19,3 +23,10 @@ def test_float16_storage_halves_files_and_loads_as_float32(tmp_path):
     a = prior.token_log_probs(f, ids, ["open the drawer"] * 2)
     b = back.token_log_probs(f, ids, ["open the drawer"] * 2)
     torch.testing.assert_close(a, b, atol=0.05, rtol=0.0)
+
+
+def test_gpt_with_another_codebook_is_rejected():
+    prior = tiny_prior()
+    gpt = MotoGPT(dataclasses.replace(prior.gpt.config, codebook_size=64))
+    with pytest.raises(ValueError, match="64 motion codes but the tokenizer has 128"):
+        MotoPrior(prior.tokenizer, gpt, prior.info)
