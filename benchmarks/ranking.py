@@ -3,8 +3,11 @@
 Each group starts four policies from one initial state (a fresh seed, never used in training):
 
 * ``expert``    Meta-World's scripted policy (kept only if it succeeds);
-* ``failed``    the *purposeful failure*: the expert aimed at a perturbed target (object and goal
+* ``failed``    the *purposeful failure*, in one of two forms (``--failure``):
+                ``perturbed`` (default): the expert aimed at a perturbed target (object and goal
                 shifted 12 cm in a random x-y direction; kept only if it fails);
+                ``stopped``: the expert stopping half way (at half its steps to success, else a
+                third or a quarter), then holding still to the end (kept only if it fails);
 * ``noisy``     the expert with Gaussian action noise sigma=1.0 and 30% repeats (kept if it fails);
 * ``random``    uniform random actions.
 
@@ -16,7 +19,7 @@ without the instruction.
 
     python benchmarks/ranking.py [--model moto-metaworld] [--groups 50] [--score contrast]
         [--cache runs/ranking_groups] [--posterior] [--variants] [--seed 100000]
-        [--tokenizer DIR] [--gpt DIR]
+        [--tokenizer DIR] [--gpt DIR] [--failure perturbed|stopped]
 
 Groups are cached as ``CACHE/<task>_<seed>.npz`` (a seed that gave no group leaves a ``.none``
 file), so a rerun (another model, another score) skips the simulator. Every group is scored
@@ -28,7 +31,9 @@ same curves: is the whole-trajectory mean the right way to read them? ``--seed``
 to other start states (another 50 groups per split), to see how much the figures owe to the seeds.
 ``--tokenizer`` / ``--gpt`` score with other models under ``--model``'s prior settings (dt, camera,
 instructions, held-out tasks, score): a pipeline's ``tokenizer/final`` and a Moto-GPT trainer
-checkpoint's ``model`` folder, to measure a checkpoint without packaging it.
+checkpoint's ``model`` folder, to measure a checkpoint without packaging it. ``--failure stopped``
+swaps each group's purposeful failure for the stopped expert (cached as
+``CACHE/stopped/<task>_<seed>.npz``); the other three classes are the cached groups' own.
 """
 from __future__ import annotations
 
@@ -47,6 +52,8 @@ from moto_rl.ranking import (SCORES, chunked_windows, combine_scores, get_prior,
                              pair_log_likelihoods, scoring_texts)
 
 CLASSES = ("expert", "failed", "noisy", "random")
+FAILURES = ("perturbed", "stopped")
+STOP_FRACTIONS = (1 / 2, 1 / 3, 1 / 4)  # ``stopped``: where it stops, as a share of the expert's steps to success
 CHEAP = [s for s in SCORES if s != "posterior"]  # from the conditional and unconditional curves alone
 
 
@@ -68,8 +75,9 @@ VARIANTS = {
 
 def rollout(env, policy, env_seed: int, policy_seed: int, steps: int | None, max_steps: int = 200,
             stop_after: int = 16):
-    """Frames at the env step rate from ``reset(seed=env_seed)``; ``steps=None`` runs the expert's
-    way (until ``stop_after`` steps after success, at most ``max_steps``)."""
+    """(frames at the env step rate from ``reset(seed=env_seed)``, success, the first success's step
+    or None); ``steps=None`` runs the expert's way (until ``stop_after`` steps after success, at most
+    ``max_steps``)."""
     policy.reset(policy_seed)
     obs, _ = env.reset(seed=env_seed)
     frames, success, first = [obs["pixels"]], False, None
@@ -83,13 +91,13 @@ def rollout(env, policy, env_seed: int, policy_seed: int, steps: int | None, max
             break
         if term or trunc:
             break
-    return np.stack(frames), success
+    return np.stack(frames), success, first
 
 
 def make_group(env, spec, seed: int):
     """The four classes from one start state, or None when the expert fails or no failure is found."""
     lo, hi = env.action_space.low, env.action_space.high
-    expert, ok = rollout(env, make_policy("expert", spec, lo, hi), seed, seed, None)
+    expert, ok, _ = rollout(env, make_policy("expert", spec, lo, hi), seed, seed, None)
     if not ok:
         return None
     n = len(expert) - 1
@@ -99,7 +107,7 @@ def make_group(env, spec, seed: int):
               ("random", make_policy("random", spec, lo, hi), False))
     for name, policy, must_fail in others:
         for attempt in range(4):  # a new perturbation / noise draw, same start state
-            frames, success = rollout(env, policy, seed, seed + 7919 * (attempt + 1), n)
+            frames, success, _ = rollout(env, policy, seed, seed + 7919 * (attempt + 1), n)
             if not (must_fail and success):
                 group[name] = frames
                 break
@@ -108,18 +116,31 @@ def make_group(env, spec, seed: int):
     return group
 
 
-def cached_group(env, spec, seed: int, cache: Path | None):
-    """make_group, read from / written to ``cache`` when given."""
-    if cache is None:
-        return make_group(env, spec, seed)
-    path, none = cache / f"{spec.name}_{seed}.npz", cache / f"{spec.name}_{seed}.none"
+def stopped_failure(env, spec, seed: int, steps: int):
+    """The expert stopping short of success from the group's start state, run for ``steps`` steps
+    (the group's length): {"failed": frames}, or None when it succeeds at every stop."""
+    lo, hi = env.action_space.low, env.action_space.high
+    _, ok, first = rollout(env, make_policy("expert", spec, lo, hi), seed, seed, None)
+    if not ok:
+        return None
+    for share in STOP_FRACTIONS:
+        frames, success, _ = rollout(env, make_policy("stopped", spec, lo, hi, stop_at=int((first + 1) * share)),
+                                     seed, seed, steps)
+        if not success:
+            return {"failed": frames}
+    return None
+
+
+def _cached(path: Path, make, keys) -> dict | None:
+    """``make()`` read from / written (atomically) to ``path``; a None result leaves a ``.none`` file."""
+    none = path.with_suffix(".none")
     if path.is_file():
         with np.load(path) as z:
-            return {c: z[c] for c in CLASSES}
+            return {c: z[c] for c in keys}
     if none.is_file():
         return None
-    g = make_group(env, spec, seed)
-    cache.mkdir(parents=True, exist_ok=True)
+    g = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
     if g is None:
         none.touch()
     else:
@@ -127,6 +148,20 @@ def cached_group(env, spec, seed: int, cache: Path | None):
         np.savez_compressed(tmp, **g)
         tmp.replace(path)
     return g
+
+
+def cached_group(env, spec, seed: int, cache: Path | None, failure: str = "perturbed"):
+    """make_group (with ``failure``'s purposeful failure), read from / written to ``cache`` when given."""
+    if failure not in FAILURES:
+        raise ValueError(f"unknown failure {failure!r}; allowed: {list(FAILURES)}")
+    base = (lambda: make_group(env, spec, seed))
+    g = base() if cache is None else _cached(cache / f"{spec.name}_{seed}.npz", base, CLASSES)
+    if g is None or failure == "perturbed":
+        return g
+    steps = len(g["expert"]) - 1
+    make = (lambda: stopped_failure(env, spec, seed, steps))
+    f = make() if cache is None else _cached(cache / "stopped" / f"{spec.name}_{seed}.npz", make, ("failed",))
+    return None if f is None else {**g, **f}
 
 
 def group_scores(prior, task: str, group: dict, posterior: bool, variants: bool = False
@@ -156,7 +191,7 @@ def pairwise(v: dict[str, float]) -> dict[str, bool]:
 
 
 def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, cache: Path | None = None,
-             headline: str | None = None):
+             headline: str | None = None, failure: str = "perturbed"):
     """Accuracies per score over the tasks' groups. With ``headline``, also prints that score's
     accuracies per task and each class's mean per-token log-likelihood with and without the
     instruction (where a split's ordering goes wrong: the instruction, or motion the GPT finds
@@ -169,7 +204,7 @@ def evaluate(prior, tasks, groups_per_task: int, seed0: int, scores_to_report, c
         env = E.make(task, image_size=prior.info.image_size, camera=prior.info.camera)
         seed, got, task_orders = seed0, 0, []
         while got < groups_per_task and seed < seed0 + groups_per_task * 4:
-            g = cached_group(env, spec, seed, cache)
+            g = cached_group(env, spec, seed, cache, failure)
             seed += 1
             if g is None:
                 continue
@@ -220,6 +255,8 @@ def main() -> None:
     ap.add_argument("--tokenizer", default="", help="score with this tokenizer folder instead of the prior's")
     ap.add_argument("--gpt", default="", help="score with this Moto-GPT folder instead of the prior's (it must "
                                               "have been trained on the ids of the tokenizer in use)")
+    ap.add_argument("--failure", default="perturbed", choices=FAILURES,
+                    help="the purposeful failure: the expert aimed at a perturbed target, or stopping half way")
     args = ap.parse_args()
     cache = Path(args.cache) if args.cache else None
     headline_arg = args.score
@@ -236,11 +273,11 @@ def main() -> None:
     for split, tasks in (("train", train_tasks), ("heldout", held)):
         per_task = -(-args.groups // len(tasks))
         print(f"{split}: {tasks}")
-        res[split], n = evaluate(prior, tasks, per_task, args.seed, scores, cache, headline)
+        res[split], n = evaluate(prior, tasks, per_task, args.seed, scores, cache, headline, args.failure)
         print(f"{split}: {n} groups")
         for s in scores:
             print(f"  score={s:16s} " + "  ".join(f"{k}={v:.2f}" for k, v in res[split][s].items()))
-    print(f"minutes {(time.time() - t0) / 60:.1f}; headline score: {headline}")
+    print(f"minutes {(time.time() - t0) / 60:.1f}; headline score: {headline}; failure: {args.failure}")
     r, h = res["train"][headline], res["heldout"][headline]
     print(f"RESULT expert_over_random_train {r['expert_over_random']:.3f}")
     print(f"RESULT expert_over_failed_train {r['expert_over_failed']:.3f}")

@@ -8,6 +8,8 @@
 * ``perturbed``: the expert aimed at the wrong place: it sees the object and goal positions shifted
   by a random offset (``offset`` metres in x and y, drawn once per episode), so its motion is as
   smooth and deliberate as the expert's but usually misses: the paper's "failed" class.
+* ``stopped``: the expert for its first ``stop_at`` steps, then holding still (no hand motion, its
+  last gripper command kept): deliberate motion that stops short, the "failed" class's other form.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import numpy as np
 
 from moto_rl.envs.registry import TaskSpec
 
-POLICIES = ("expert", "noisy", "random", "noisy-random", "perturbed")
+POLICIES = ("expert", "noisy", "random", "noisy-random", "perturbed", "stopped")
 DMC_POLICIES = ("random", "noisy-random")
 
 
@@ -113,8 +115,30 @@ class PerturbedExpertPolicy(ExpertPolicy):
         return np.clip(self._policy.get_action(seen), -1, 1).astype(np.float32)
 
 
+class StoppedExpertPolicy(ExpertPolicy):
+    """The expert for ``stop_at`` steps after each reset, then a still hand with its last grip."""
+
+    def __init__(self, spec: TaskSpec, stop_at: int):
+        super().__init__(spec)
+        if stop_at < 0:
+            raise ValueError(f"stop_at must be >= 0 steps, got {stop_at}")
+        self.stop_at = stop_at
+        self.t, self.grip = 0, 0.0
+
+    def reset(self, seed: int) -> None:
+        self.t, self.grip = 0, 0.0
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        self.t += 1
+        if self.t <= self.stop_at:
+            a = super().__call__(state)
+            self.grip = float(a[3])
+            return a
+        return np.array([0.0, 0.0, 0.0, self.grip], dtype=np.float32)
+
+
 def make_policy(name: str, spec: TaskSpec, action_low: np.ndarray, action_high: np.ndarray,
-                noise: float = 0.6, repeat_prob: float = 0.3) -> Policy:
+                noise: float = 0.6, repeat_prob: float = 0.3, stop_at: int = 50) -> Policy:
     allowed = POLICIES if spec.suite == "metaworld" else DMC_POLICIES
     if name not in allowed:
         raise ValueError(f"policy {name!r} is not available for {spec.name} ({spec.suite}); "
@@ -125,6 +149,8 @@ def make_policy(name: str, spec: TaskSpec, action_low: np.ndarray, action_high: 
         return NoisyExpertPolicy(spec, noise=noise, repeat_prob=repeat_prob)
     if name == "perturbed":
         return PerturbedExpertPolicy(spec)
+    if name == "stopped":
+        return StoppedExpertPolicy(spec, stop_at)
     if name == "noisy-random":
         return SmoothRandomPolicy(action_low, action_high)
     return RandomPolicy(action_low, action_high)

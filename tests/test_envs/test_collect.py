@@ -63,3 +63,25 @@ def test_bad_inputs(tmp_path):
         cfg(tmp_path, policy="smart")
     with pytest.raises(ValueError, match="unknown task"):
         C.run(cfg(tmp_path, task="drawer-opn"))
+
+
+def test_stopped_expert_acts_then_holds_still():
+    """The ``stopped`` policy is the expert for ``stop_at`` steps, then a still hand that keeps the
+    expert's last grip; a reset starts it over."""
+    from moto_rl.envs import get_task
+    from moto_rl.envs.policies import make_policy
+
+    spec = get_task("drawer-open")
+    lo, hi = -np.ones(4, np.float32), np.ones(4, np.float32)
+    expert, stopped = make_policy("expert", spec, lo, hi), make_policy("stopped", spec, lo, hi, stop_at=3)
+    states = np.random.default_rng(0).uniform(-0.3, 0.3, size=(6, 39))
+    for _ in range(2):
+        stopped.reset(1)
+        acts = np.stack([stopped(s) for s in states])
+        want = np.stack([expert(s) for s in states[:3]])
+        np.testing.assert_array_equal(acts[:3], want)
+        assert np.any(acts[:3, :3] != 0)
+        np.testing.assert_array_equal(acts[3:, :3], 0.0)
+        np.testing.assert_array_equal(acts[3:, 3], want[-1, 3])
+    with pytest.raises(ValueError, match="stop_at must be >= 0"):
+        make_policy("stopped", spec, lo, hi, stop_at=-1)
