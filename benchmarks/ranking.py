@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -154,12 +155,12 @@ def cached_group(env, spec, seed: int, cache: Path | None, failure: str = "pertu
     """make_group (with ``failure``'s purposeful failure), read from / written to ``cache`` when given."""
     if failure not in FAILURES:
         raise ValueError(f"unknown failure {failure!r}; allowed: {list(FAILURES)}")
-    base = (lambda: make_group(env, spec, seed))
+    base = partial(make_group, env, spec, seed)
     g = base() if cache is None else _cached(cache / f"{spec.name}_{seed}.npz", base, CLASSES)
     if g is None or failure == "perturbed":
         return g
     steps = len(g["expert"]) - 1
-    make = (lambda: stopped_failure(env, spec, seed, steps))
+    make = partial(stopped_failure, env, spec, seed, steps)
     f = make() if cache is None else _cached(cache / "stopped" / f"{spec.name}_{seed}.npz", make, ("failed",))
     return None if f is None else {**g, **f}
 
