@@ -131,6 +131,10 @@ def test_a_preset_extends_its_base(tmp_path):
         load_config(Outer, str(tmp_path / "root.yaml"))
 
 
+def _changed_keys(before: dict, after: dict) -> set[str]:
+    return {k for k in before if before[k] != after[k]}
+
+
 def test_the_two_stage_train_presets_change_only_their_own_keys():
     from moto_rl.agents import TrainConfig
 
@@ -140,7 +144,7 @@ def test_the_two_stage_train_presets_change_only_their_own_keys():
                                                   "self_imitation_start", "self_imitation_demo_share", "self_imitation_keep"})):
         cfg = load_config(TrainConfig, name)
         got = dataclasses.asdict(cfg)
-        assert cfg.algo == algo and {k for k in base if base[k] != got[k]} == own
+        assert cfg.algo == algo and _changed_keys(base, got) == own
         assert (got["frames"], got["max_steps"], got["ppo"]) == (base["frames"], base["max_steps"], base["ppo"])
 
 
@@ -150,13 +154,13 @@ def test_the_ppo_sil_preset_is_sil_plus_group_advantage_ppo():
     sil = dataclasses.asdict(load_config(TrainConfig, "train/sil"))
     cfg = load_config(TrainConfig, "train/ppo_sil")
     got = dataclasses.asdict(cfg)
-    assert {k for k in sil if sil[k] != got[k]} == {"algo", "ppo"}  # sil's kept set, untouched
+    assert _changed_keys(sil, got) == {"algo", "ppo"}  # sil's kept set, untouched
     assert cfg.algo == "ppo" and cfg.self_imitation_group == 4 and cfg.self_imitation_keep == 128
     assert (cfg.ppo.lr, cfg.ppo.imitation_lr, cfg.ppo.advantage, cfg.ppo.advantage_norm) == (3e-6, 3e-5, "group", "batch")
-    changed = {k for k in sil["ppo"] if sil["ppo"][k] != got["ppo"][k]}
-    assert changed == {"lr", "imitation_lr", "advantage", "advantage_norm"}
+    assert _changed_keys(sil["ppo"], got["ppo"]) == {"lr", "imitation_lr", "advantage", "advantage_norm"}
     with pytest.raises(ValueError, match="advantage 'group'.*--self-imitation-group >= 2"):
         load_config(TrainConfig, "train/ppo_sil", {"self_imitation_group": 1})
+
 
 def test_key_value_overrides_parse_like_yaml_and_name_a_bad_item():
     assert parse_overrides(["ppo.lmbda=1.0", "steps=5", "name=a=b"]) == {"ppo.lmbda": 1.0, "steps": 5, "name": "a=b"}
