@@ -20,6 +20,7 @@ PRECISIONS = ("fp32", "bf16")
 BC_SCHEDULES = ("constant", "linear", "exp")
 ADVANTAGE_NORMS = ("minibatch", "batch", "none")
 ADVANTAGES = ("gae", "group")
+SAC_CREDITS = ("step", "group")
 RESET_SEED_STRIDE = 1_000_000  # training episode i of run seed s starts from env seed s * 1e6 + i
 # What a run config written before a setting existed ran with, where that differs from the setting's
 # default: a resume compares the missing key as this value (and refuses the new default, naming it).
@@ -174,9 +175,18 @@ class SACConfig(OptimConfig):
     batch_size: int = 64
     tau: float = 0.005
     alpha_init: float = 0.02
+    credit: str = field(default="step", metadata={"help": "what the critics learn from: 'step' (each step's "
+                                                       "reward as collected) or 'group' (every step of an "
+                                                       "episode gets its return minus the mean return of its "
+                                                       "start-state group, divided by max_steps, so an "
+                                                       "episode's steps sum to how much better it did than the "
+                                                       "other tries from its state; needs "
+                                                       "--self-imitation-group > 1)"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.credit not in SAC_CREDITS:
+            raise ValueError(f"sac credit must be one of {SAC_CREDITS}, got {self.credit!r}")
         if min(self.frames_per_batch, self.updates_per_batch, self.buffer_size, self.batch_size) < 1:
             raise ValueError("sac frames_per_batch, updates_per_batch, buffer_size and batch_size must be >= 1")
         if not 0 < self.tau <= 1:
@@ -338,10 +348,11 @@ class TrainConfig:
                 and not self.self_imitation_top):
             raise ValueError("self_imitation_start, self_imitation_demo_share, self_imitation_group and "
                              "self_imitation_floor shape self-imitation: turn it on with --self-imitation-top")
-        if self.ppo.advantage == "group" and (self.algo != "ppo" or self.self_imitation_group < 2):
-            raise ValueError(f"ppo advantage 'group' compares the tries of one start state: it needs --algo ppo and "
-                             f"--self-imitation-group >= 2 (got --algo {self.algo}, --self-imitation-group "
-                             f"{self.self_imitation_group})")
+        for algo, setting, value in (("ppo", "advantage", self.ppo.advantage), ("sac", "credit", self.sac.credit)):
+            if value == "group" and (self.algo != algo or self.self_imitation_group < 2):
+                raise ValueError(f"{algo} {setting} 'group' compares the tries of one start state: it needs --algo "
+                                 f"{algo} and --self-imitation-group >= 2 (got --algo {self.algo}, "
+                                 f"--self-imitation-group {self.self_imitation_group})")
         for name in ("frames", "max_steps", "eval_every", "ckpt_every", "keep_checkpoints", "self_imitation_keep"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -362,6 +373,13 @@ class TrainConfig:
             if getattr(self, name) % fpb:
                 raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of the {self.algo} "
                                  f"frames_per_batch ({fpb})")
+
+    @property
+    def compares_groups(self) -> bool:
+        """Whether the RL update compares each start state's tries (``--ppo.advantage group`` or
+        ``--sac.credit group``), so it must know the batches' group layout."""
+        return ((self.algo == "ppo" and self.ppo.advantage == "group")
+                or (self.algo == "sac" and self.sac.credit == "group"))
 
     @property
     def explores(self) -> bool:

@@ -107,7 +107,7 @@ class RLRun:
         self.self_imitation = make_self_imitation(cfg, clips, prior, spec.name, self.instruction)
         self.algo = ALGORITHMS[cfg.algo](cfg.optim, self.actor, policy, state_dim, policy.config.act_dim,
                                          tenv.action_spec, self.imitation)
-        if cfg.algo == "ppo" and cfg.ppo.advantage == "group":
+        if cfg.compares_groups:
             self.algo.use_groups(cfg.max_steps, cfg.self_imitation_group)
         self.frames = 0
         self.evals: list[dict[str, Any]] = []

@@ -27,8 +27,10 @@ and self-imitation's groups compare tries from the same state; group advantages 
 gradient the same comparison. ``advantage_norm`` then scales them as it scales GAE's (``batch``:
 groups whose tries all scored alike get small steps, ``minibatch`` rescales every minibatch).
 The critic still trains on GAE's value targets; the actor never reads it. Measured on
-drawer-open from the two-stage start it did not help (0.56 where GAE gave 0.70 and sil alone
-0.97, ``benchmarks/RESULTS.md``)."""
+drawer-open (``benchmarks/RESULTS.md``): at PPO's default lr, imitation in the same Adam, it did
+not help (0.56 where GAE gave 0.70 and sil alone 0.97); at lr 3e-6 with the imitation term on its
+own Adam (``imitation_lr`` 3e-5, preset ``configs/train/ppo_sil.yaml``) it gave 0.96 / 0.91 over
+seeds 0 / 1 from a 0.84 start, where GAE gave 0.66 / 0.79 and sil alone 0.84 / 0.94."""
 from __future__ import annotations
 
 import torch
@@ -38,6 +40,7 @@ from torchrl.objectives.value import GAE
 
 from moto_rl.agents.anchor import start_policy_anchor
 from moto_rl.agents.config import PPOConfig
+from moto_rl.agents.groups import GroupedBatches, relative_returns
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_value
 from moto_rl.agents.updates import (MeanMetrics, actor_optimizer, imitation_optimizer, step_with_imitation,
@@ -62,13 +65,9 @@ class _ClipPPOLoss(ClipPPOLoss):
 
 
 def group_advantage(batch: TensorDictBase, max_steps: int, group: int) -> None:
-    """Every frame's advantage := its episode's return minus its group's mean return, in place.
-    ``batch`` holds whole episodes of ``max_steps`` frames in order, ``group`` consecutive
-    episodes per start state."""
-    reward = batch["next", "reward"].reshape(-1, group, max_steps)
-    ret = reward.sum(-1)
-    adv = (ret - ret.mean(-1, keepdim=True)).unsqueeze(-1).expand(reward.shape)
-    batch.set("advantage", adv.reshape(batch["advantage"].shape).to(batch["advantage"].dtype))
+    """Every frame's advantage := its episode's return minus its group's mean return, in place."""
+    rel = relative_returns(batch["next", "reward"], max_steps, group)
+    batch.set("advantage", rel.reshape(batch["advantage"].shape).to(batch["advantage"].dtype))
 
 
 def standardise_advantage(batch: TensorDictBase, eps: float = 1e-8) -> None:
@@ -77,7 +76,7 @@ def standardise_advantage(batch: TensorDictBase, eps: float = 1e-8) -> None:
     batch.set("advantage", (adv - adv.mean()) / adv.std().clamp_min(eps))
 
 
-class PPO:
+class PPO(GroupedBatches):
     name = "ppo"
 
     def __init__(self, cfg: PPOConfig, actor, policy, state_dim: int, act_dim: int, action_spec,
@@ -94,20 +93,13 @@ class PPO:
                            **imitation_optimizer(policy, cfg)}
         self.modules = {"critic": self.critic}
         self.anchor = start_policy_anchor(actor, cfg.ref_kl_coeff)  # before a resume loads weights
-        self.groups: tuple[int, int] | None = None  # (max_steps, group) for ``advantage='group'``
-
-    def use_groups(self, max_steps: int, group: int) -> None:
-        """Batches come as groups of ``group`` episodes of ``max_steps`` frames from one start state."""
-        self.groups = (max_steps, group)
 
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         cfg = self.cfg
         with torch.no_grad():
             self.advantage(batch)  # GAE: the critic's value targets, and the advantages unless ``group``
             if cfg.advantage == "group":
-                if self.groups is None:
-                    raise RuntimeError("ppo advantage 'group' needs use_groups(max_steps, group) before updates")
-                group_advantage(batch, *self.groups)
+                group_advantage(batch, *self.group_layout("ppo advantage"))
             if cfg.advantage_norm == "batch":
                 standardise_advantage(batch)
         data = batch.reshape(-1)

@@ -10,7 +10,14 @@ With ``ref_kl_coeff`` c > 0 every update from then on also pays ``c * KL(policy 
 on its replay sample (:class:`~moto_rl.agents.anchor.StartPolicyAnchor`, shared with PPO): the
 current distribution is the one the actor loss just built, the reference one the frozen start
 policy's on the same frames. It bounds how far the actor follows Q where the demos do not reach:
-the imitation term's pull vanishes near the demos' actions, while the Q-gradient does not."""
+the imitation term's pull vanishes near the demos' actions, while the Q-gradient does not.
+
+With ``credit`` ``group`` (start-state groups, ``--self-imitation-group`` k > 1) the buffer stores,
+for every step, its episode's return minus its group's mean return, divided by ``max_steps``: the
+critics learn which actions lead to episodes that beat the other tries from the same state, the
+comparison grouped self-imitation and PPO's group advantages make, instead of the per-step
+MotoReward, which judges single steps less well than whole episodes. The collected batch itself
+keeps its rewards (self-imitation and the logs read them)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,6 +29,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from moto_rl.agents.anchor import start_policy_anchor
 from moto_rl.agents.config import SACConfig
+from moto_rl.agents.groups import GroupedBatches, relative_returns
 from moto_rl.agents.imitation import ImitationTerm
 from moto_rl.agents.modules import make_qvalue
 from moto_rl.agents.updates import MeanMetrics, actor_optimizer, imitation_optimizer, step_with_imitation
@@ -42,7 +50,7 @@ class _SACLoss(SACLoss):
         return out
 
 
-class SAC:
+class SAC(GroupedBatches):
     name = "sac"
 
     def __init__(self, cfg: SACConfig, actor, policy, state_dim: int, act_dim: int, action_spec,
@@ -64,9 +72,18 @@ class SAC:
         self.optimizers = {"actor": self.actor_opt, "critic": self.critic_opt, "alpha": self.alpha_opt,
                            **imitation_optimizer(policy, cfg)}
 
+    def stored(self, batch: TensorDictBase) -> TensorDictBase:
+        """What the buffer keeps of a batch: its frames, with ``credit``'s rewards."""
+        frames = batch.reshape(-1).select(*STORED_KEYS)
+        if self.cfg.credit == "group":
+            max_steps, group = self.group_layout("sac credit")
+            frames = frames.clone()
+            frames.set(("next", "reward"), relative_returns(frames["next", "reward"], max_steps, group) / max_steps)
+        return frames
+
     def update(self, batch: TensorDictBase, frames: int) -> dict[str, float]:
         cfg = self.cfg
-        self.buffer.extend(batch.reshape(-1).select(*STORED_KEYS))
+        self.buffer.extend(self.stored(batch))
         if len(self.buffer) < cfg.warmup_frames:
             return {"buffer": float(len(self.buffer))}
         means = MeanMetrics()

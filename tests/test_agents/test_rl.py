@@ -326,6 +326,27 @@ def test_group_advantages_reach_the_clipped_objective(assets, tmp_path):
     assert sorted(adv.tolist()) == pytest.approx(sorted(expected.tolist()), abs=1e-5)
 
 
+def test_sac_group_credit_stores_each_episodes_relative_return_spread_over_its_steps(assets, tmp_path):
+    """--sac.credit group: the replay buffer holds, for every frame, its episode's return minus its
+    group's mean, over max_steps (two groups of one episode pair here); the collected batch, which
+    self-imitation and the logs read, keeps MotoReward's own rewards."""
+    sac = SACConfig(frames_per_batch=16, updates_per_batch=2, warmup_frames=16, batch_size=8, credit="group")
+    cfg = config(assets, tmp_path / "grp", "sac", frames=16, self_imitation_top=0.5, self_imitation_group=2, sac=sac)
+    run_ = rl_run(cfg)
+    batches, update = [], run_.algo.update
+    run_.algo.update = lambda batch, frames: (batches.append(batch), update(batch, frames))[1]
+    report = run_.fit()
+    assert np.isfinite(report["train"][-1]["loss_qvalue"]) and np.isfinite(report["train"][-1]["loss_actor"])
+    reward = batches[0]["next", "reward"].reshape(2, 8)
+    ret = reward.sum(-1)
+    assert float((ret[0] - ret[1]).abs()) > 0  # MotoReward told the two tries apart
+    stored = run_.algo.buffer[:]["next", "reward"].reshape(2, 8)
+    expected = ((ret - ret.mean()) / 8).unsqueeze(-1).expand(2, 8)
+    assert torch.allclose(stored, expected, atol=1e-6)
+    assert float(stored.sum()) == pytest.approx(0.0, abs=1e-5)
+    assert not torch.allclose(stored, reward)  # the collected batch kept its own rewards
+
+
 @pytest.mark.parametrize("mode", ["minibatch", "batch", "none"])
 def test_advantage_norm_decides_what_the_clipped_objective_sees(assets, tmp_path, mode):
     """--ppo.advantage_norm: torchrl standardises each minibatch ('minibatch'), or the update
@@ -794,6 +815,11 @@ def test_cli_smoke(assets, tmp_path, capsys):
     (["--ppo.target_kl", "-0.01"], "ppo target_kl must be >= 0, got -0.01"),
     (["--ppo.advantage", "critic"], "ppo advantage must be one of ('gae', 'group'), got 'critic'"),
     (["--ppo.advantage", "group"], "ppo advantage 'group' compares the tries of one start state"),
+    (["--sac.credit", "episode"], "sac credit must be one of ('step', 'group'), got 'episode'"),
+    (["--algo", "sac", "--sac.credit", "group"], "sac credit 'group' compares the tries of one start state: it needs "
+                                                 "--algo sac and --self-imitation-group >= 2"),
+    (["--sac.credit", "group", "--self-imitation-top", "0.5", "--self-imitation-group", "4"],
+     "sac credit 'group' compares the tries of one start state: it needs --algo sac"),
     (["--ppo.advantage_norm", "episode"], "ppo advantage_norm must be one of ('minibatch', 'batch', 'none'), got 'episode'"),
     (["--sac.critic_lr", "0"], "sac critic_lr must be > 0, got 0"),
     (["--final-episodes", "-5"], "final_episodes must be >= 0, got -5"),
