@@ -30,8 +30,8 @@ The critic still trains on GAE's value targets; the actor never reads it. Measur
 drawer-open (``benchmarks/RESULTS.md``): at PPO's default lr, imitation in the same Adam, it did
 not help (0.56 where GAE gave 0.70 and sil alone 0.97); at lr 3e-6 with the imitation term on its
 own Adam (``imitation_lr`` 3e-5, preset ``configs/train/ppo_sil.yaml``) it gave 0.96 / 0.91 /
-0.85 / 0.97 over seeds 0-3 from a 0.84 start (mean 0.923), where GAE gave a mean of 0.835 and sil
-alone 0.928."""
+0.85 / 0.97 / 0.80 / 0.64 over seeds 0-5 from a 0.84 start (mean 0.855), where GAE gave the same
+mean and sil alone 0.918."""
 from __future__ import annotations
 
 import torch

@@ -4,9 +4,10 @@
 # group-relative advantages (every frame gets its episode's MotoReward return minus its group's
 # mean, as GRPO and RLOO compute them) at a small learning rate, the imitation term on its own Adam.
 # Stage 2 of the two-stage recipe like train/sil (README, "moto-rl train"). From the 0.84 start,
-# 50k env frames, seeds 0-3 (sessions 62-63): 0.96 / 0.91 / 0.85 / 0.97 on 100 fresh episodes (mean
-# 0.923), where the same form with GAE advantages ended at 0.66 / 0.79 / 0.89 / 1.00 and sil alone
-# at 0.84 / 0.94 / 0.97 / 0.96 (mean 0.928; benchmarks/RESULTS.md).
+# 50k env frames, seeds 0-5 (sessions 62-65): 0.96 / 0.91 / 0.85 / 0.97 / 0.80 / 0.64 on 100 fresh
+# episodes (mean 0.855), where the same form with GAE advantages ended at 0.66 / 0.79 / 0.89 / 1.00 /
+# 0.94 / 0.85 (mean 0.855) and sil alone at 0.84 / 0.94 / 0.97 / 0.96 / 0.94 / 0.86 (mean 0.918;
+# benchmarks/RESULTS.md): on average the RL gradient here costs against train/sil.
 base: train/sil
 algo: ppo
 ppo:
